@@ -1,0 +1,68 @@
+#!/usr/bin/env python3
+"""Project tasks that need nothing but Python 3.11+ and pip.
+
+    python3 dev.py demo        # create .venv, install jaxgpis with its extras, run the main job
+    python3 dev.py test        # create .venv, install, run the test suite (what CI runs)
+    python3 dev.py test-slow   # the slow tests only
+    python3 dev.py bench       # the microbenchmarks in benchmarks/
+
+The virtual environment lives in ./.venv and is reused; set JAXGPIS_VENV to put it elsewhere.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = Path(os.environ.get("JAXGPIS_VENV", ROOT / ".venv"))
+BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
+PY = BIN / "python"
+STAMP = VENV / ".jaxgpis-installed"
+
+
+def run(*cmd: str | Path) -> None:
+    print("+", " ".join(map(str, cmd)), flush=True)
+    subprocess.run([str(c) for c in cmd], check=True, cwd=ROOT)
+
+
+def ensure_env() -> None:
+    if sys.version_info < (3, 11):  # noqa: UP036 (dev.py runs before any install)
+        sys.exit(f"jaxgpis needs Python >= 3.11, this is {sys.version.split()[0]}")
+    if not PY.exists():
+        print(f"creating virtual environment in {VENV}", flush=True)
+        venv.EnvBuilder(with_pip=True).create(VENV)
+    deps = (ROOT / "pyproject.toml").stat().st_mtime
+    if not STAMP.exists() or STAMP.stat().st_mtime < deps:
+        run(PY, "-m", "pip", "install", "--quiet", "--upgrade", "pip")
+        run(PY, "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[dev]")
+        STAMP.touch()
+
+
+def main(argv: list[str]) -> int:
+    task = argv[0] if argv else "help"
+    rest = argv[1:]
+    if task not in {"demo", "test", "test-slow", "bench"}:
+        print(__doc__)
+        return 0 if task == "help" else 2
+    ensure_env()
+    try:
+        if task == "demo":
+            run(PY, "-m", "jaxgpis.cli", "demo", *rest)
+        elif task == "test":
+            run(PY, "-m", "pytest", "-q", *rest)
+        elif task == "test-slow":
+            run(PY, "-m", "pytest", "-q", "-m", "slow", *rest)
+        elif task == "bench":
+            for script in sorted((ROOT / "benchmarks").glob("*.py")):
+                run(PY, script, *rest)
+    except subprocess.CalledProcessError as e:
+        return e.returncode
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

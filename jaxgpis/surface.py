@@ -1,0 +1,327 @@
+"""The estimated surface: zero level set of the GP mean (eq. 1), its mesh, and eq. 8.
+
+Extraction is coarse to fine: the mean is evaluated on a coarse grid first, and the fine grid only
+inside coarse cells where the mean changes sign or comes close to zero (plus a one-cell margin);
+all other fine samples take the sign of their coarse cell. Marching cubes (scikit-image) runs on
+the fine grid, the normals are the GP's own (eq. 5, outwards), and the variance is evaluated only
+at the vertices, as one triangular solve with many right-hand sides per chunk.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from skimage import measure
+
+from jaxgpis.gpis import GPISError, GPISState, kappa_matrix, predict, weights
+
+_CHUNK = 1024  # query points per compiled evaluation: stays in cache (see DESIGN.md)
+
+
+class SurfaceMesh(NamedTuple):
+    """A triangle mesh of the estimated surface (numpy arrays, host side).
+
+    Attributes:
+        vertices: ``(V, 3)`` positions.
+        faces: ``(F, 3)`` vertex indices, counter-clockwise seen from outside.
+        normals: ``(V, 3)`` unit GP normals (eq. 5) at the vertices.
+        variance: ``(V,)`` GP variance at the vertices, or None if not computed.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    variance: np.ndarray | None
+
+    @property
+    def is_empty(self) -> bool:
+        return len(self.faces) == 0
+
+    @property
+    def area(self) -> float:
+        return float(face_areas(self.vertices, self.faces).sum())
+
+
+def _empty_mesh(dtype) -> SurfaceMesh:
+    return SurfaceMesh(
+        np.zeros((0, 3), dtype),
+        np.zeros((0, 3), np.int64),
+        np.zeros((0, 3), dtype),
+        np.zeros((0,), dtype),
+    )
+
+
+@jax.jit
+def _mean_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
+    return state.params.prior_mean + b @ kappa_matrix(state, X)
+
+
+@jax.jit
+def _normal_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
+    # each mean depends on its own point only, so the gradient of the sum is the batch of gradients
+    g = jax.grad(lambda P: jnp.sum(_mean_chunk(state, b, P)))(X)
+    return g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), jnp.finfo(g.dtype).tiny)
+
+
+@jax.jit
+def _variance_chunk(state: GPISState, X: jax.Array) -> jax.Array:
+    return predict(state, X)[1]
+
+
+def _chunked(fn, X: np.ndarray, chunk: int, out_dim: tuple = ()) -> np.ndarray:
+    """Apply a jitted ``fn(X_chunk)`` over fixed-size padded chunks (one compilation)."""
+    m = len(X)
+    out = np.empty((m, *out_dim), X.dtype)
+    for s in range(0, m, chunk):
+        part = X[s : s + chunk]
+        k = len(part)
+        if k < chunk:
+            part = np.concatenate([part, np.repeat(part[-1:], chunk - k, axis=0)])
+        out[s : s + k] = np.asarray(fn(part))[:k]
+    return out
+
+
+def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK) -> np.ndarray:
+    """Mean at many points in bounded memory (``chunk`` points per call). ``(m, d) -> (m,)``."""
+    pts = np.asarray(points, dtype=state.dtype)
+    if len(pts) == 0:
+        return np.zeros((0,), state.dtype)
+    b = weights(state)
+    return _chunked(lambda P: _mean_chunk(state, b, P), pts, chunk)
+
+
+def evaluate_variance(state: GPISState, points, chunk: int = 2048) -> np.ndarray:
+    """Variance at many points: one multi-right-hand-side solve per chunk. ``(m, d) -> (m,)``."""
+    pts = np.asarray(points, dtype=state.dtype)
+    if len(pts) == 0:
+        return np.zeros((0,), state.dtype)
+    return _chunked(lambda P: _variance_chunk(state, P), pts, chunk)
+
+
+def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK) -> np.ndarray:
+    """Unit GP normals (eq. 5) at many points. ``(m, d) -> (m, d)``."""
+    pts = np.asarray(points, dtype=state.dtype)
+    if len(pts) == 0:
+        return np.zeros((0, state.dim), state.dtype)
+    b = weights(state)
+    return _chunked(lambda P: _normal_chunk(state, b, P), pts, chunk, (state.dim,))
+
+
+def _grid_axes(bounds: np.ndarray, res: int, dtype) -> list[np.ndarray]:
+    return [np.linspace(bounds[0, a], bounds[1, a], res + 1, dtype=dtype) for a in range(3)]
+
+
+def _lattice_points(axes, step: int, idx: tuple[np.ndarray, ...]) -> np.ndarray:
+    return np.stack([axes[a][idx[a] * step] for a in range(3)], -1)
+
+
+def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4) -> tuple:
+    """The mean on a grid of ``resolution`` cells per axis, refined only near the zero level set.
+
+    Starts on the lattice of every ``coarse``-th sample and halves the step until it reaches the
+    fine grid; at each level only cells whose corners change sign, or come within half their own
+    value range of zero (a local Lipschitz-style margin), are refined. Samples outside refined
+    cells keep the value of their parent lattice point, which has the right sign.
+
+    Args:
+        state: the GPIS.
+        bounds: ``(2, 3)`` lower and upper corner.
+        resolution: cells per axis (``resolution + 1`` samples).
+        coarse: initial step, a power of two dividing ``resolution`` (reduced until it does);
+            1 evaluates every sample.
+
+    Returns:
+        ``(values, axes)``: ``(r+1, r+1, r+1)`` array (exact near the surface, a same-signed
+        stand-in elsewhere) and the three axis coordinate arrays.
+    """
+    bounds = _check_bounds(bounds)
+    res = int(resolution)
+    if res < 2:
+        raise GPISError(f"resolution must be >= 2, got {resolution}")
+    axes = _grid_axes(bounds, res, state.dtype)
+    step = max(int(coarse), 1)
+    while step > 1 and res % step:
+        step //= 2
+    m = res // step + 1
+    idx = np.nonzero(np.ones((m, m, m), bool))
+    vals = evaluate_mean(state, _lattice_points(axes, step, idx)).reshape(m, m, m)
+    while step > 1:
+        corners = np.stack(
+            [
+                vals[i : m - 1 + i, j : m - 1 + j, k : m - 1 + k]
+                for i in (0, 1)
+                for j in (0, 1)
+                for k in (0, 1)
+            ],
+            0,
+        )
+        lo, hi = corners.min(0), corners.max(0)
+        slack = 0.5 * (hi - lo)
+        active = (lo - slack <= 0.0) & (hi + slack >= 0.0)
+        step //= 2
+        m2 = 2 * (m - 1) + 1
+        up = np.arange(m2) // 2
+        fine = vals[np.ix_(up, up, up)]  # parent values (same sign outside active cells)
+        exact = np.zeros((m2, m2, m2), bool)
+        exact[::2, ::2, ::2] = True
+        want = np.zeros((m2, m2, m2), bool)
+        ci, cj, ck = np.nonzero(active)
+        for a in range(3):
+            for b in range(3):
+                for c in range(3):
+                    want[2 * ci + a, 2 * cj + b, 2 * ck + c] = True
+        new = np.nonzero(want & ~exact)
+        if len(new[0]):
+            fine[new] = evaluate_mean(state, _lattice_points(axes, step, new))
+        # odd samples of inactive cells: take the value of a lattice corner of the same cell
+        vals, m = fine, m2
+    return vals, axes
+
+
+def _check_bounds(bounds) -> np.ndarray:
+    b = np.asarray(bounds, dtype=float)
+    if b.shape != (2, 3) or not np.all(np.isfinite(b)) or not np.all(b[1] > b[0]):
+        raise GPISError(f"bounds must be a finite (2, 3) array with upper > lower, got {bounds!r}")
+    return b
+
+
+def extract_mesh(
+    state: GPISState,
+    bounds,
+    resolution: int = 64,
+    with_variance: bool = True,
+    coarse: int = 4,
+) -> SurfaceMesh:
+    """Mesh of the estimated surface ``mu_F = 0`` inside ``bounds`` (marching cubes).
+
+    Args:
+        state: the GPIS (host-side function; not jittable).
+        bounds: ``(2, 3)`` box to mesh.
+        resolution: grid cells per axis.
+        with_variance: evaluate the vertex variance (the expensive part: ``V n^2`` flops).
+        coarse: coarse-grid step (see :func:`evaluate_grid`).
+
+    Returns:
+        A :class:`SurfaceMesh`; empty (``mesh.is_empty``) when the mean has no zero crossing in
+        the box, e.g. before the first contact.
+    """
+    if state.dim != 3:
+        raise GPISError(f"extract_mesh needs a 3-D GPIS, got dim={state.dim}")
+    values, axes = evaluate_grid(state, bounds, resolution, coarse)
+    if not (values.min() < 0.0 < values.max()):
+        return _empty_mesh(state.dtype)
+    spacing = tuple(float(a[1] - a[0]) for a in axes)
+    verts, faces, _, _ = measure.marching_cubes(values, level=0.0, spacing=spacing)
+    verts = (verts + np.array([a[0] for a in axes])).astype(state.dtype)
+    # skimage orients faces by the gradient: with mu growing outwards they are CCW from outside
+    faces = faces.astype(np.int64)
+    normals = evaluate_normals(state, verts)
+    var = evaluate_variance(state, verts) if with_variance else None
+    return SurfaceMesh(verts, faces, normals, var)
+
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Triangle areas ``(F,)``."""
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces)
+    if len(f) == 0:
+        return np.zeros(0)
+    return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+
+
+def surface_average(vertices, faces, values) -> float:
+    """Area-weighted average of per-vertex ``values`` over a triangle mesh (linear elements)."""
+    areas = face_areas(vertices, faces)
+    total = areas.sum()
+    if len(areas) == 0 or total <= 0:
+        raise GPISError("the mesh is empty: nothing has been touched yet, no surface to integrate")
+    vals = np.asarray(values, dtype=float)[np.asarray(faces)].mean(axis=1)
+    return float((areas * vals).sum() / total)
+
+
+def uncertainty_measure(state: GPISState, mesh: SurfaceMesh) -> float:
+    """The uncertainty measure U(D) of eq. 8: surface integral of the variance over the area.
+
+    The variance is evaluated from ``state`` at the mesh vertices (reusing ``mesh.variance`` is
+    left to :func:`surface_average` if the mesh came from this same state).
+
+    Raises:
+        GPISError: for an empty mesh (nothing touched yet).
+    """
+    if mesh.is_empty:
+        raise GPISError("uncertainty_measure: the mesh is empty (nothing touched yet)")
+    return surface_average(mesh.vertices, mesh.faces, evaluate_variance(state, mesh.vertices))
+
+
+# ----------------------------------------------------------------------------------------------
+# files
+
+
+def _colors(values: np.ndarray | None, n: int) -> np.ndarray:
+    """Blue (low) to red (high) vertex colours, uint8 ``(n, 3)``."""
+    if values is None or len(values) == 0:
+        return np.full((n, 3), 200, np.uint8)
+    v = np.asarray(values, float)
+    t = (v - v.min()) / max(v.max() - v.min(), 1e-300)
+    rgb = np.stack([t, 0.2 * np.ones_like(t), 1.0 - t], -1)
+    return (255 * rgb).round().astype(np.uint8)
+
+
+def write_ply(path, mesh: SurfaceMesh) -> Path:
+    """Write an ASCII PLY with vertex normals, the variance as a float property and as colour."""
+    if mesh.is_empty:
+        raise GPISError("write_ply: the mesh is empty")
+    path = Path(path)
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    var = mesh.variance if mesh.variance is not None else np.zeros(len(V))
+    col = _colors(mesh.variance, len(V))
+    head = [
+        "ply",
+        "format ascii 1.0",
+        "comment jaxgpis GPIS surface; quality = GP variance",
+        f"element vertex {len(V)}",
+        "property float x",
+        "property float y",
+        "property float z",
+        "property float nx",
+        "property float ny",
+        "property float nz",
+        "property float quality",
+        "property uchar red",
+        "property uchar green",
+        "property uchar blue",
+        f"element face {len(F)}",
+        "property list uchar int vertex_indices",
+        "end_header",
+    ]
+    with path.open("w") as fh:
+        fh.write("\n".join(head) + "\n")
+        for p, nrm, q, c in zip(V, mesh.normals, var, col, strict=True):
+            fh.write(
+                f"{p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g} "
+                f"{q:.6g} {c[0]} {c[1]} {c[2]}\n"
+            )
+        for f in F:
+            fh.write(f"3 {f[0]} {f[1]} {f[2]}\n")
+    return path
+
+
+def write_obj(path, mesh: SurfaceMesh) -> Path:
+    """Write an OBJ with per-vertex colour (the common ``v x y z r g b`` extension) and normals."""
+    if mesh.is_empty:
+        raise GPISError("write_obj: the mesh is empty")
+    path = Path(path)
+    col = _colors(mesh.variance, len(mesh.vertices)) / 255.0
+    with path.open("w") as fh:
+        fh.write("# jaxgpis GPIS surface; vertex colour = GP variance (blue low, red high)\n")
+        for p, c in zip(mesh.vertices, col, strict=True):
+            fh.write(f"v {p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {c[0]:.4f} {c[1]:.4f} {c[2]:.4f}\n")
+        for nrm in mesh.normals:
+            fh.write(f"vn {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g}\n")
+        for f in np.asarray(mesh.faces) + 1:
+            fh.write(f"f {f[0]}//{f[0]} {f[1]}//{f[1]} {f[2]}//{f[2]}\n")
+    return path
