@@ -1,0 +1,151 @@
+"""Global exploration: geodesics in uncertainty-warped space on the surface mesh (eq. 29).
+
+The mesh of ``mu_F = 0`` is a graph over its vertices and edges; each edge costs the line integral
+of ``1 / a`` along it (Simpson's rule with the acquisition at both ends and the midpoint), the
+target is the vertex of largest acquisition, and SciPy's Dijkstra finds the cheapest path from
+the vertex nearest the probe. The robot travels a fraction ``t*`` of it and re-plans (receding
+horizon): see :func:`truncate_path`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from jaxgpis import surface
+from jaxgpis.acquisition import Acquisition, variance
+from jaxgpis.gpis import GPISError, GPISState
+
+
+class GlobalPath(NamedTuple):
+    """A planned path on the mesh.
+
+    Attributes:
+        points: ``(K, 3)`` vertex positions from the start vertex to the target.
+        vertices: ``(K,)`` vertex indices.
+        cost: total warped length ``sum int 1/a ds``.
+        length: Euclidean length of the polyline.
+        target: index of the argmax vertex.
+        start: index of the vertex nearest the probe.
+    """
+
+    points: np.ndarray
+    vertices: np.ndarray
+    cost: float
+    length: float
+    target: int
+    start: int
+
+
+def mesh_edges(faces: np.ndarray) -> np.ndarray:
+    """Unique undirected edges ``(E, 2)`` (``i < j``) of a triangle mesh."""
+    f = np.asarray(faces)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = np.sort(e, axis=1)
+    return np.unique(e, axis=0)
+
+
+def acquisition_values(
+    state: GPISState, points: np.ndarray, acquisition: Acquisition, chunk: int = 1024
+) -> np.ndarray:
+    """``a`` at many points (the variance uses one multi-RHS solve per chunk)."""
+    if acquisition is variance:
+        return surface.evaluate_variance(state, points)
+    fn = jax.jit(jax.vmap(lambda x: acquisition(state, x)))
+    pts = np.asarray(points, state.dtype)
+    out = np.empty(len(pts), state.dtype)
+    for s in range(0, len(pts), chunk):
+        part = pts[s : s + chunk]
+        k = len(part)
+        if k < chunk:
+            part = np.concatenate([part, np.repeat(part[-1:], chunk - k, 0)])
+        out[s : s + k] = np.asarray(fn(jnp.asarray(part)))[:k]
+    return out
+
+
+def edge_weights(
+    vertices: np.ndarray, edges: np.ndarray, a_vertices: np.ndarray, a_midpoints: np.ndarray
+) -> np.ndarray:
+    """``int_E 1/a ds`` by Simpson's rule; ``a`` is shifted to be positive (see global_path)."""
+    length = np.linalg.norm(vertices[edges[:, 1]] - vertices[edges[:, 0]], axis=1)
+    inv = 1.0 / a_vertices[edges[:, 0]] + 4.0 / a_midpoints + 1.0 / a_vertices[edges[:, 1]]
+    return length * inv / 6.0
+
+
+def global_path(
+    state: GPISState,
+    x0,
+    mesh: surface.SurfaceMesh,
+    acquisition: Acquisition = variance,
+    a_floor: float = 1e-3,
+) -> GlobalPath:
+    """Solve eq. 29 on the mesh: the cheapest path (weights ``1/a``) to ``argmax_V a``.
+
+    Args:
+        state: the GPIS (for the acquisition at edge midpoints).
+        x0: ``(3,)`` probe position; the path starts at the nearest vertex.
+        mesh: the current surface mesh (``extract_mesh``).
+        acquisition: ``a(state, x)``; the variance by default (its vertex values are reused from
+            ``mesh.variance`` when present).
+        a_floor: acquisitions that can be zero or negative (normal finding, penalties) are
+            shifted so that the smallest value on the mesh becomes ``a_floor`` times the range.
+
+    Returns:
+        The :class:`GlobalPath`.
+
+    Raises:
+        GPISError: for an empty mesh.
+    """
+    if mesh.is_empty:
+        raise GPISError("global_path: the mesh is empty (nothing touched yet)")
+    V = np.asarray(mesh.vertices, np.float64)
+    edges = mesh_edges(mesh.faces)
+    if acquisition is variance and mesh.variance is not None:
+        a_v = np.asarray(mesh.variance, np.float64)
+    else:
+        a_v = acquisition_values(state, V, acquisition).astype(np.float64)
+    mid = 0.5 * (V[edges[:, 0]] + V[edges[:, 1]])
+    a_m = acquisition_values(state, mid, acquisition).astype(np.float64)
+    lo = min(a_v.min(), a_m.min())
+    span = max(a_v.max(), a_m.max()) - lo
+    floor = a_floor * max(span, 1e-12)
+    if lo <= floor:
+        a_v, a_m = a_v - lo + floor, a_m - lo + floor
+    w = edge_weights(V, edges, a_v, a_m)
+    nv = len(V)
+    graph = coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(nv, nv)).tocsr()
+    start = int(np.argmin(np.linalg.norm(V - np.asarray(x0, np.float64)[None], axis=1)))
+    target = int(np.argmax(a_v))
+    dist, pred = dijkstra(graph, directed=False, indices=start, return_predecessors=True)
+    if not np.isfinite(dist[target]):
+        # the target lies on another connected component: head for the best reachable vertex
+        reachable = np.isfinite(dist)
+        target = int(np.flatnonzero(reachable)[np.argmax(a_v[reachable])])
+    path = [target]
+    while path[-1] != start:
+        path.append(int(pred[path[-1]]))
+    idx = np.array(path[::-1])
+    pts = V[idx]
+    length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+    return GlobalPath(pts, idx, float(dist[target]), length, target, start)
+
+
+def truncate_path(points: np.ndarray, fraction: float, min_length: float = 0.0) -> np.ndarray:
+    """The first ``fraction`` of a polyline by arc length (at least ``min_length``), ``(K', 3)``."""
+    pts = np.asarray(points)
+    if len(pts) < 2:
+        return pts
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    cum = np.r_[0.0, np.cumsum(seg)]
+    goal = min(max(fraction * cum[-1], min_length), cum[-1])
+    k = int(np.searchsorted(cum, goal))
+    if k >= len(pts):
+        return pts
+    t = (goal - cum[k - 1]) / max(seg[k - 1], 1e-12)
+    end = pts[k - 1] + t * (pts[k] - pts[k - 1])
+    return np.vstack([pts[:k], end[None]])

@@ -1,0 +1,63 @@
+"""Greedy exploration: the projected-gradient step of eq. 28 (paper sec. VI-A)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxgpis import gpis
+from jaxgpis.acquisition import Acquisition, variance
+from jaxgpis.gpis import GPISState
+
+
+def tangent_projector(n: jax.Array) -> jax.Array:
+    """``P_n = I - n n^T`` (eq. 15)."""
+    return jnp.eye(n.shape[-1], dtype=n.dtype) - jnp.outer(n, n)
+
+
+def projected_gradient(
+    state: GPISState, x: jax.Array, acquisition: Acquisition = variance
+) -> tuple[jax.Array, jax.Array]:
+    """``(P_{n_F}(x) grad a(x), n_F(x))``: the acquisition gradient in the tangent plane."""
+    g = jax.grad(acquisition, argnums=1)(state, x)
+    n = gpis.normal(state, x)
+    return tangent_projector(n) @ g, n
+
+
+def greedy_direction(
+    state: GPISState,
+    x: jax.Array,
+    acquisition: Acquisition = variance,
+    alpha: float = 0.04,
+    fallback: jax.Array | None = None,
+    rel_tol: float = 1e-3,
+) -> jax.Array:
+    """The optimal one-step query path direction ``d* = alpha P grad a / ||P grad a||`` (eq. 28).
+
+    ``d*`` is tangent to the estimated surface at ``x``, has length ``alpha`` and, to first
+    order, increases the acquisition fastest among such steps.
+
+    Args:
+        state: the GPIS.
+        x: ``(3,)`` current probe position (on the estimated surface).
+        acquisition: ``a(state, x)``; default the variance (eq. 9).
+        alpha: step length (the paper's 0.04 m).
+        fallback: ``(3,)`` direction used where the projected gradient vanishes (e.g. the
+            previous step); it is projected onto the tangent plane too. Default: zeros.
+        rel_tol: the projected gradient counts as vanishing below ``rel_tol * ||grad a||``
+            (e.g. right after the first contact, when the data lie on one line and the variance
+            gradient is parallel to the normal; rounding then leaves an arbitrary direction).
+
+    Returns:
+        ``(3,)`` step; zeros if both the projected gradient and the fallback vanish.
+    """
+    g = jax.grad(acquisition, argnums=1)(state, x)
+    n = gpis.normal(state, x)
+    P = tangent_projector(n)
+    pg = P @ g
+    norm = jnp.linalg.norm(pg)
+    tiny = jnp.finfo(pg.dtype).eps ** 0.75
+    fb = jnp.zeros_like(pg) if fallback is None else P @ fallback
+    use = jnp.where(norm > jnp.maximum(rel_tol * jnp.linalg.norm(g), tiny), pg, fb)
+    un = jnp.linalg.norm(use)
+    return jnp.where(un > tiny, alpha * use / jnp.where(un > tiny, un, 1.0), 0.0)

@@ -1,0 +1,115 @@
+"""The idealised sliding simulator: claims of the paper's Fig. 3e as assertions, and edge cases."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgpis import shapes
+from jaxgpis.sim import kinematic as K
+
+BOX = shapes.Box()
+FAST = dict(checkpoint=1.0, mesh_resolution=24, plan_resolution=24, hausdorff_samples=2000)
+
+
+def start_direction(seed):
+    """A random start direction towards the object from above the horizon (the seed's)."""
+    rng = np.random.default_rng(seed)
+    phi = rng.uniform(0, 2 * np.pi)
+    return (-np.cos(phi), -np.sin(phi), -rng.uniform(0.1, 0.5))
+
+
+@pytest.fixture(scope="module")
+def runs():
+    out = {}
+    for seed in (0, 1, 2):
+        d = start_direction(seed)
+        for strat in ("greedy", "global", "random_probe"):
+            out[strat, seed] = K.explore(
+                BOX, strat, budget=1.0, key=seed, start_direction=d, **FAST
+            )
+    return out
+
+
+def test_sliding_beats_random_touch_probing_in_uncertainty(runs):
+    """Fig. 3e: at equal travel, greedy and global end with a lower uncertainty measure."""
+    for seed in (0, 1, 2):
+        u_rand = runs["random_probe", seed].at(1.0)
+        assert runs["greedy", seed].at(1.0) < u_rand, seed
+        assert runs["global", seed].at(1.0) < u_rand, seed
+
+
+def test_histories_are_consistent(runs):
+    for (strat, seed), r in runs.items():
+        assert r.status == "ok"
+        assert r.travel[0] == 0.0 and r.travel[-1] >= 1.0 - 1e-6
+        assert np.all(np.diff(r.travel) > 0) and np.all(np.diff(r.n_points) >= 0)
+        assert np.all(np.isfinite(r.uncertainty)) and np.all(np.isfinite(r.hausdorff))
+        assert len(r.travel) == len(r.n_points) == len(r.uncertainty) == len(r.hausdorff)
+        # the uncertainty measure falls with exploration
+        assert r.uncertainty[-1] < r.uncertainty[0], (strat, seed)
+
+
+def test_sliding_path_stays_on_the_true_surface_and_travel_adds_up(runs):
+    r = runs["greedy", 0]
+    contacts = r.path[r.in_contact]
+    assert len(contacts) == len(r.path) - np.sum(~r.in_contact) > 90
+    sd = np.abs(np.asarray(BOX.sdf_batch(contacts)))
+    assert sd.max() < 1e-6
+    seg = np.linalg.norm(np.diff(contacts, axis=0), axis=1)
+    # one sample per `spacing` metres of sliding (steps may shorten at edges, never lengthen)
+    assert seg.max() <= 1.5 * 0.01 + 1e-9
+    # the tangent step plus the normal correction back onto the surface: slightly longer chords
+    assert np.median(seg) == pytest.approx(0.01, rel=0.15)
+    assert r.travel[-1] == pytest.approx(seg.sum() + 0.0, rel=0.05)
+
+
+def test_probing_is_charged_lift_off_and_touch_down(runs):
+    r = runs["random_probe", 0]
+    T = r.touches
+    assert len(T) >= 2
+    straight = np.linalg.norm(np.diff(T, axis=0), axis=1).sum()
+    # travel at the last checkpoint = straight hops + 0.2 m per touch (the first hop from the
+    # contact point of the approach is included)
+    assert r.travel[-1] >= straight + 0.2 * len(T) - 1e-9
+    assert (
+        r.travel[-1]
+        <= straight + 0.2 * len(T) + np.linalg.norm(BOX.bounds()[1] - BOX.bounds()[0]) + 1e-9
+    )
+
+
+def test_no_contact_is_a_clear_result_not_an_exception():
+    far = shapes.Sphere(radius=0.1, position=(0.0, 0.0, 0.0))
+    r = K.explore(
+        far,
+        "greedy",
+        budget=0.5,
+        start_direction=(-1.0, 0.0, 0.0),
+        start_offset=(0.0, 0.5, 0.0),
+        **FAST,
+    )
+    assert r.status == "no_contact"
+    assert "no contact" in r.message
+    assert len(r.travel) == 0 and int(r.state.n) > 0  # the free-space points were recorded
+    assert np.all(np.isfinite(np.asarray(r.state.X)))
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="strategy"):
+        K.explore(BOX, "zigzag")
+    with pytest.raises(ValueError, match="budget"):
+        K.explore(BOX, budget=-1.0)
+
+
+def test_slide_step_wraps_around_a_convex_edge():
+    """At the box's top edge the ideal step must go over the edge, not stick to it."""
+    import jaxgpis as gp
+
+    X = np.array([[0.25, 0.0, z] for z in np.linspace(0.0, 0.12, 7)] + [[0.35, 0.0, 0.1]])
+    y = np.r_[np.zeros(7), 1.0]
+    s = gp.fit(gp.GPISParams(), X, y)
+    p = jnp.array([0.25, 0.0, 0.125])
+    d = jnp.array([-0.3, 0.0, 0.95])
+    d = d / jnp.linalg.norm(d)
+    q = np.asarray(K.slide_step(BOX, s, p, d, 0.01))
+    assert abs(float(BOX.sdf(jnp.asarray(q)))) < 1e-6
+    assert q[0] < 0.25 - 1e-3 and q[2] == pytest.approx(0.125, abs=1e-6)  # on the top face now
