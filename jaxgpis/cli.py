@@ -1,4 +1,7 @@
-"""Command line: ``jaxgpis demo`` (or ``python -m jaxgpis.cli demo``)."""
+"""Command line: ``jaxgpis demo`` (the main job), ``jaxgpis sphere`` (the GPIS-only example).
+
+Also runnable as ``python -m jaxgpis.cli demo``.
+"""
 
 from __future__ import annotations
 
@@ -75,14 +78,53 @@ def demo_sphere(out: Path, n: int = 400, resolution: int = 64, seed: int = 0) ->
     return summary
 
 
+def explore_box(out: Path, budget: float = 4.0, seeds=(0,), strategies=None) -> dict:
+    """The main job: explore the paper's 50 x 50 x 25 cm box with every strategy.
+
+    Writes Fig. 3e/3f (uncertainty and Hausdorff against travel), each strategy's final mesh
+    coloured by variance with its path, and the numbers (CSV per checkpoint, JSON summary).
+    """
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxgpis import experiments, shapes
+    from jaxgpis.sim.kinematic import STRATEGIES
+
+    box = shapes.Box()
+    strategies = strategies or STRATEGIES
+    _log(f"exploring the box with {', '.join(strategies)}; budget {budget} m per run")
+    t = time.perf_counter()
+    results = experiments.compare(box, strategies, budget=budget, seeds=seeds, checkpoint=0.25)
+    info = experiments.write_outputs(results, out, box, tag="box")
+    print(
+        experiments.format_table(
+            experiments.summary_table(
+                results, [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t <= budget]
+            )
+        ),
+        flush=True,
+    )
+    _log(f"finished in {time.perf_counter() - t:.0f} s; wrote:")
+    for f in info["files"]:
+        print(f"    {f}", flush=True)
+    return info
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="jaxgpis", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
-    d = sub.add_parser("demo", help="the main job: writes meshes, pictures and numbers to --out")
+    d = sub.add_parser("demo", help="the main job: explore the box with every strategy")
     d.add_argument("--out", type=Path, default=Path("out"))
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--budget", type=float, default=4.0, help="travel per run (m)")
+    d.add_argument("--seeds", type=int, default=1, help="number of seeds")
+    d.add_argument("--strategies", nargs="*", default=None)
+    s = sub.add_parser("sphere", help="fit a GPIS to touched points on a sphere, write its mesh")
+    s.add_argument("--out", type=Path, default=Path("out"))
+    s.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     if args.cmd == "demo":
+        explore_box(args.out, args.budget, tuple(range(args.seeds)), args.strategies)
+    elif args.cmd == "sphere":
         demo_sphere(args.out, seed=args.seed)
     return 0
 

@@ -53,6 +53,8 @@ class ExploreConfig:
         approach_length: touch probes record free space along this last stretch of approach.
         lift_cost: travel charged per lift-off/touch-down of the probing baselines (m).
         checkpoint: travel between metric evaluations (m).
+        checkpoints: explicit travel lengths (m) for the metric evaluations instead of a regular
+            ``checkpoint`` spacing (e.g. ``(0.5, 1, 2, 4, 8)``); 0 is always recorded.
         mesh_resolution: grid cells per axis for the metric meshes.
         plan_resolution: grid cells per axis for planning meshes (global, active probe).
         t_star: fraction of each global path travelled before re-planning.
@@ -71,6 +73,7 @@ class ExploreConfig:
     approach_length: float = 0.10
     lift_cost: float = 0.20
     checkpoint: float = 0.25
+    checkpoints: tuple | None = None
     mesh_resolution: int = 40
     plan_resolution: int = 32
     t_star: float = 0.5
@@ -319,10 +322,13 @@ class _Run:
     # -- metrics ------------------------------------------------------------------------------
     def record(self, travel: float, force: bool = False) -> bool:
         """Metrics at a checkpoint; returns True when the run should stop on ``u_threshold``."""
-        if not force and travel + 1e-9 < self.next_checkpoint:
+        final = travel >= self.budget - 1e-9
+        if not (force or final) and travel + 1e-9 < self.next_checkpoint:
             return False
+        if self.hist["travel"] and travel <= self.hist["travel"][-1] + 1e-12:
+            return False  # already recorded at this travel
         while self.next_checkpoint <= travel + 1e-9:
-            self.next_checkpoint += self.cfg.checkpoint
+            self.next_checkpoint = self._after(self.next_checkpoint)
         mesh = surface.extract_mesh(self.state, self.bounds, self.cfg.mesh_resolution)
         if mesh.is_empty:
             U = H = C = math.nan
@@ -342,6 +348,14 @@ class _Run:
             )
         thr = self.cfg.u_threshold
         return thr is not None and np.isfinite(U) and U < thr
+
+    def _after(self, t: float) -> float:
+        """The checkpoint following travel ``t`` (the budget when none is left)."""
+        cps = self.cfg.checkpoints
+        if cps is None:
+            return t + self.cfg.checkpoint
+        later = [c for c in sorted(cps) if c > t + 1e-9]
+        return later[0] if later else max(self.budget, t) + 1.0
 
     def plan_mesh(self):
         return surface.extract_mesh(self.state, self.bounds, self.cfg.plan_resolution)

@@ -9,6 +9,7 @@ horizon): see :func:`truncate_path`.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -56,7 +57,7 @@ def acquisition_values(
     """``a`` at many points (the variance uses one multi-RHS solve per chunk)."""
     if acquisition is variance:
         return surface.evaluate_variance(state, points)
-    fn = jax.jit(jax.vmap(lambda x: acquisition(state, x)))
+    fn = functools.partial(_batched(acquisition), state)
     pts = np.asarray(points, state.dtype)
     out = np.empty(len(pts), state.dtype)
     for s in range(0, len(pts), chunk):
@@ -66,6 +67,12 @@ def acquisition_values(
             part = np.concatenate([part, np.repeat(part[-1:], chunk - k, 0)])
         out[s : s + k] = np.asarray(fn(jnp.asarray(part)))[:k]
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _batched(acquisition: Acquisition):
+    """One compiled batch evaluator per acquisition function (the state is an argument)."""
+    return jax.jit(jax.vmap(acquisition, in_axes=(None, 0)))
 
 
 def edge_weights(
