@@ -89,9 +89,11 @@ class GPISParams:
         get_kernel(self.kernel)  # validates the name
         for name in ("length_scale", "noise"):
             v = getattr(self, name)
-            # unflattening inside transformations passes placeholders: validate numbers only
+            # validate host numbers only: unflattening passes placeholders inside
+            # transformations, and reading a device array here would block on it at every
+            # pytree reconstruction
             if isinstance(v, int | float | np.number) or (
-                isinstance(v, np.ndarray | jax.Array) and _is_concrete(v) and v.ndim == 0
+                isinstance(v, np.ndarray) and v.ndim == 0
             ):
                 v = float(v)
                 if not math.isfinite(v) or v < 0 or (name == "length_scale" and v == 0):
