@@ -38,6 +38,7 @@ from jaxgpis.gpis import (
 )
 from jaxgpis.surface import (
     SurfaceMesh,
+    compact,
     evaluate_grid,
     evaluate_mean,
     evaluate_normals,
@@ -59,6 +60,7 @@ __all__ = [
     "SurfaceMesh",
     "add",
     "add_many",
+    "compact",
     "default_capacity",
     "ensure_capacity",
     "evaluate_grid",

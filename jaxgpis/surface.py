@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 from skimage import measure
 
-from jaxgpis.gpis import GPISError, GPISState, kappa_matrix, predict, weights
+from jaxgpis.gpis import GPISError, GPISState, kappa_matrix, predict, resize, weights
+from jaxgpis.kernels import pairwise_sqdist
 
 _CHUNK = 1024  # query points per compiled evaluation: stays in cache (see DESIGN.md)
 
@@ -62,8 +63,20 @@ def _mean_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
 
 @jax.jit
 def _normal_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
-    # each mean depends on its own point only, so the gradient of the sum is the batch of gradients
-    g = jax.grad(lambda P: jnp.sum(_mean_chunk(state, b, P)))(X)
+    p = state.params
+    radial = getattr(p.kernel_fn, "radial", None)
+    if radial is not None:
+        # grad mu(x) = sum_i b_i k'(|x - x_i|^2) 2 (x - x_i), with k' by autodiff of the radial
+        # profile: two matrix-vector products instead of a reverse pass over the batch
+        d2 = pairwise_sqdist(state.X, X)
+        dk = jax.vmap(jax.vmap(jax.grad(radial), in_axes=(0, None)), in_axes=(0, None))(
+            d2, p.length_scale
+        )
+        c = jnp.where((jnp.arange(state.capacity) < state.n)[:, None], b[:, None] * dk, 0.0)
+        g = 2.0 * (X * jnp.sum(c, axis=0)[:, None] - c.T @ state.X)
+    else:
+        # each mean depends on its own point only: the gradient of the sum is the batch of grads
+        g = jax.grad(lambda P: jnp.sum(_mean_chunk(state, b, P)))(X)
     return g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), jnp.finfo(g.dtype).tiny)
 
 
@@ -85,12 +98,32 @@ def _chunked(fn, X: np.ndarray, chunk: int, out_dim: tuple = ()) -> np.ndarray:
     return out
 
 
-def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK) -> np.ndarray:
-    """Mean at many points in bounded memory (``chunk`` points per call). ``(m, d) -> (m,)``."""
+_weights_jit = jax.jit(weights)  # eager, Lt.T would be materialised before the solve
+
+
+def compact(state: GPISState, multiple: int = 128) -> GPISState:
+    """Host-side: the same model in buffers just large enough for its data.
+
+    Batch evaluation costs ``O(cap^2)`` per point for the variance and ``O(cap)`` for the mean,
+    so for a mesh it pays to drop the headroom once (one ``O(cap^2)`` copy) before evaluating
+    thousands of points. Returns ``state`` itself when the saving would be small.
+    """
+    n = int(state.n)
+    cap = max(int(np.ceil(max(n, 1) / multiple) * multiple), 1)
+    if cap >= 0.9 * state.capacity:
+        return state
+    return resize(state, cap)
+
+
+def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.ndarray:
+    """Mean at many points in bounded memory (``chunk`` points per call). ``(m, d) -> (m,)``.
+
+    ``b``: precomputed :func:`~jaxgpis.gpis.weights` (computed here when None).
+    """
     pts = np.asarray(points, dtype=state.dtype)
     if len(pts) == 0:
         return np.zeros((0,), state.dtype)
-    b = weights(state)
+    b = _weights_jit(state) if b is None else b
     return _chunked(lambda P: _mean_chunk(state, b, P), pts, chunk)
 
 
@@ -102,12 +135,12 @@ def evaluate_variance(state: GPISState, points, chunk: int = 2048) -> np.ndarray
     return _chunked(lambda P: _variance_chunk(state, P), pts, chunk)
 
 
-def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK) -> np.ndarray:
+def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.ndarray:
     """Unit GP normals (eq. 5) at many points. ``(m, d) -> (m, d)``."""
     pts = np.asarray(points, dtype=state.dtype)
     if len(pts) == 0:
         return np.zeros((0, state.dim), state.dtype)
-    b = weights(state)
+    b = _weights_jit(state) if b is None else b
     return _chunked(lambda P: _normal_chunk(state, b, P), pts, chunk, (state.dim,))
 
 
@@ -119,7 +152,7 @@ def _lattice_points(axes, step: int, idx: tuple[np.ndarray, ...]) -> np.ndarray:
     return np.stack([axes[a][idx[a] * step] for a in range(3)], -1)
 
 
-def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4) -> tuple:
+def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4, b=None) -> tuple:
     """The mean on a grid of ``resolution`` cells per axis, refined only near the zero level set.
 
     Starts on the lattice of every ``coarse``-th sample and halves the step until it reaches the
@@ -147,8 +180,9 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4) ->
     while step > 1 and res % step:
         step //= 2
     m = res // step + 1
+    b = _weights_jit(state) if b is None else b
     idx = np.nonzero(np.ones((m, m, m), bool))
-    vals = evaluate_mean(state, _lattice_points(axes, step, idx)).reshape(m, m, m)
+    vals = evaluate_mean(state, _lattice_points(axes, step, idx), b=b).reshape(m, m, m)
     while step > 1:
         corners = np.stack(
             [
@@ -170,13 +204,13 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4) ->
         exact[::2, ::2, ::2] = True
         want = np.zeros((m2, m2, m2), bool)
         ci, cj, ck = np.nonzero(active)
-        for a in range(3):
-            for b in range(3):
-                for c in range(3):
-                    want[2 * ci + a, 2 * cj + b, 2 * ck + c] = True
+        for oi in range(3):
+            for oj in range(3):
+                for ok in range(3):
+                    want[2 * ci + oi, 2 * cj + oj, 2 * ck + ok] = True
         new = np.nonzero(want & ~exact)
         if len(new[0]):
-            fine[new] = evaluate_mean(state, _lattice_points(axes, step, new))
+            fine[new] = evaluate_mean(state, _lattice_points(axes, step, new), b=b)
         # odd samples of inactive cells: take the value of a lattice corner of the same cell
         vals, m = fine, m2
     return vals, axes
@@ -211,7 +245,9 @@ def extract_mesh(
     """
     if state.dim != 3:
         raise GPISError(f"extract_mesh needs a 3-D GPIS, got dim={state.dim}")
-    values, axes = evaluate_grid(state, bounds, resolution, coarse)
+    state = compact(state)
+    b = _weights_jit(state)
+    values, axes = evaluate_grid(state, bounds, resolution, coarse, b=b)
     if not (values.min() < 0.0 < values.max()):
         return _empty_mesh(state.dtype)
     spacing = tuple(float(a[1] - a[0]) for a in axes)
@@ -219,7 +255,7 @@ def extract_mesh(
     verts = (verts + np.array([a[0] for a in axes])).astype(state.dtype)
     # skimage orients faces by the gradient: with mu growing outwards they are CCW from outside
     faces = faces.astype(np.int64)
-    normals = evaluate_normals(state, verts)
+    normals = evaluate_normals(state, verts, b=b)
     var = evaluate_variance(state, verts) if with_variance else None
     return SurfaceMesh(verts, faces, normals, var)
 
@@ -254,7 +290,8 @@ def uncertainty_measure(state: GPISState, mesh: SurfaceMesh) -> float:
     """
     if mesh.is_empty:
         raise GPISError("uncertainty_measure: the mesh is empty (nothing touched yet)")
-    return surface_average(mesh.vertices, mesh.faces, evaluate_variance(state, mesh.vertices))
+    var = evaluate_variance(compact(state), mesh.vertices)
+    return surface_average(mesh.vertices, mesh.faces, var)
 
 
 # ----------------------------------------------------------------------------------------------
