@@ -32,7 +32,8 @@ def plot_mesh(mesh, path, title: str = "", paths=(), points=None, elev=25, azim=
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     fig = plt.figure(figsize=(6.4, 5.6))
-    ax = fig.add_subplot(projection="3d")
+    # draw in call order so the path stays visible on top of the surface
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
     V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     var = np.asarray(mesh.variance) if mesh.variance is not None else np.zeros(len(V))
     fv = var[F].mean(1)
@@ -42,10 +43,10 @@ def plot_mesh(mesh, path, title: str = "", paths=(), points=None, elev=25, azim=
     ax.add_collection3d(poly)
     for p in paths:
         p = np.asarray(p)
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], color="k", lw=1.2)
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], color="k", lw=1.0, zorder=5)
     if points is not None and len(points):
         P = np.asarray(points)
-        ax.scatter(P[:, 0], P[:, 1], P[:, 2], s=2, color="k", alpha=0.4)
+        ax.scatter(P[:, 0], P[:, 1], P[:, 2], s=2, color="k", alpha=0.4, zorder=6)
     lo, hi = V.min(0), V.max(0)
     c, r = (lo + hi) / 2, (hi - lo).max() / 2 * 1.1
     ax.set(xlim=(c[0] - r, c[0] + r), ylim=(c[1] - r, c[1] + r), zlim=(c[2] - r, c[2] + r))

@@ -81,7 +81,7 @@ class ExploreConfig:
     retarget_ratio: float = 0.5
     u_threshold: float | None = None
     hausdorff_samples: int = 4000
-    margin: float = 0.12
+    margin: float = 0.2
 
 
 @dataclasses.dataclass
