@@ -1,0 +1,89 @@
+"""Batched physics exploration runs (jaxgpis.sim.rollout.batch_rollout): vmap vs single runs,
+isolation of a diverged run, no_contact. Same scene/config as tests/test_rollout.py."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco.mjx")
+
+from jaxgpis.shapes import Box  # noqa: E402
+from jaxgpis.sim.rollout import (  # noqa: E402
+    RolloutConfig,
+    batch_rollout,
+    probe_controller_params,
+    rollout,
+    stack_configs,
+)
+from jaxgpis.sim.scenes import make_scene  # noqa: E402
+
+DURATION = 2.0
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return RolloutConfig(duration=DURATION)
+
+
+@pytest.fixture(scope="module")
+def run(scene, cfg):
+    return jax.tree.map(np.asarray, rollout(scene, cfg, jax.random.key(1)))
+
+
+def _batch_configs(cfg):
+    p = probe_controller_params()
+    cfgs = [
+        cfg,
+        dataclasses.replace(cfg, alpha=0.02),
+        dataclasses.replace(cfg, length_scale=0.15, noise=0.2),
+        dataclasses.replace(cfg, controller=p._replace(f_max=4.0, v_n=0.2)),
+        dataclasses.replace(cfg, start_direction=(-1.0, 0.05, 0.05)),
+        dataclasses.replace(
+            cfg, controller=p._replace(kd_joint=p.kd_joint * 1.2), start_jitter=0.003
+        ),
+        dataclasses.replace(cfg, controller=p._replace(k_n=float("nan"))),  # diverges
+        dataclasses.replace(cfg, start_direction=(1.0, 0.0, 0.0)),  # away: no contact
+    ]
+    return cfgs
+
+
+@pytest.fixture(scope="module")
+def batch(scene, cfg):
+    cfgs = _batch_configs(cfg)
+    keys = jax.random.split(jax.random.key(3), len(cfgs))
+    res = jax.tree.map(np.asarray, batch_rollout(scene, stack_configs(cfgs), keys))
+    return cfgs, keys, res
+
+
+def test_batch_equals_single_runs(scene, batch):
+    cfgs, keys, res = batch
+    for i, c in enumerate(cfgs):
+        one = jax.tree.map(np.asarray, rollout(scene, c, keys[i]))
+        b = res.take(i)
+        assert int(b.status) == int(one.status), i
+        np.testing.assert_allclose(b.tip, one.tip, atol=1e-6, err_msg=f"run {i}")
+        np.testing.assert_allclose(b.force, one.force, atol=1e-4, err_msg=f"run {i}")
+        np.testing.assert_array_equal(b.n_points, one.n_points)
+        np.testing.assert_allclose(b.travel, one.travel, atol=1e-6)
+
+
+def test_nan_run_is_isolated_and_away_gives_no_contact(batch):
+    _, _, res = batch
+    names = res.status_name()
+    assert names[6] == "diverged"
+    assert names[7] == "no_contact"
+    assert names[:6] == ["ok"] * 6
+    for i in range(6):
+        assert np.isfinite(res.tip[i]).all() and res.contact_fraction[i] >= 0.8
+    assert np.isfinite(res.tip[6]).all()  # frozen at its last finite state, not NaN
+    assert res.travel[7, -1] == 0 and res.n_points[7, -1] >= 5  # free-space samples only
+    assert not res.sensed[7].any()
+
+
