@@ -197,7 +197,8 @@ def _greedy_segment(
     """Greedy sliding until ``travel >= target``: one GP update and one eq.-28 step per sample."""
 
     def cond(c):
-        return (c[3] < target) & (c[7] < max_steps)
+        # stop at the target travel, the step budget, or when blocked for 8 steps in a row
+        return (c[3] < target) & (c[7] < max_steps) & (c[6] < 8)
 
     def body(c):
         state, p, prev, travel, path, count, stall, it = c
@@ -210,10 +211,14 @@ def _greedy_segment(
         d = d / jnp.maximum(jnp.linalg.norm(d), 1e-12)
         p_new = slide_step(shape, state, p, d, spacing)
         step = jnp.linalg.norm(p_new - p)
-        state = gpis.add(state, p_new, jnp.zeros((), p.dtype))
+        # samples are taken per distance travelled: a blocked step records nothing
+        moved = step >= 0.5 * spacing
+        state = jax.lax.cond(
+            moved, lambda s: gpis.add(s, p_new, jnp.zeros((), p.dtype)), lambda s: s, state
+        )
         path = path.at[jnp.minimum(count, path.shape[0] - 1)].set(p_new)
-        stall = jnp.where(step < 0.1 * spacing, stall + 1, 0)
-        return (state, p_new, d, travel + step, path, count + 1, stall, it + 1)
+        stall = jnp.where(moved, 0, stall + 1)
+        return (state, p_new, d, travel + step, path, count + moved, stall, it + 1)
 
     c = (state, p, prev, travel, path, count, jnp.int32(0), jnp.int32(0))
     state, p, prev, travel, path, count, _, _ = jax.lax.while_loop(cond, body, c)
@@ -239,12 +244,16 @@ def _follow_segment(
         d = delta / jnp.maximum(dist, 1e-12)
         p_new = jnp.where(reached, p, slide_step(shape, state, p, d, spacing))
         step = jnp.linalg.norm(p_new - p)
+        # a sample per `spacing` of travel; a waypoint the probe cannot get closer to (blocked
+        # by the true surface) is skipped
+        moved = step >= 0.5 * spacing
         state = jax.lax.cond(
-            reached, lambda s: s, lambda s: gpis.add(s, p_new, jnp.zeros((), p.dtype)), state
+            moved, lambda s: gpis.add(s, p_new, jnp.zeros((), p.dtype)), lambda s: s, state
         )
         path = path.at[jnp.minimum(count, path.shape[0] - 1)].set(p_new)
-        count = count + jnp.where(reached, 0, 1)
-        return (state, p_new, j + reached.astype(j.dtype), travel + step, path, count, it + 1)
+        count = count + moved.astype(count.dtype)
+        advance = reached | ~moved
+        return (state, p_new, j + advance.astype(j.dtype), travel + step, path, count, it + 1)
 
     c = (state, p, jnp.int32(0), travel, path, count, jnp.int32(0))
     state, p, _, travel, path, count, _ = jax.lax.while_loop(cond, body, c)
