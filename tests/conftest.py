@@ -22,3 +22,30 @@ def dtype(request):
 @pytest.fixture
 def tol(dtype):
     return TOL[dtype]
+
+
+# --- shared by tests/test_rollout.py and tests/test_rollout_batch.py: one compilation of the
+# single-run program per session instead of one per module (each costs 30-80 s on 2 cores).
+ROLLOUT_DURATION = 2.0
+
+
+@pytest.fixture(scope="session")
+def scene():
+    from jaxgpis.shapes import Box
+    from jaxgpis.sim.scenes import make_scene
+
+    return make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
+
+
+@pytest.fixture(scope="session")
+def cfg():
+    from jaxgpis.sim.rollout import RolloutConfig
+
+    return RolloutConfig(duration=ROLLOUT_DURATION)
+
+
+@pytest.fixture(scope="session")
+def run(scene, cfg):
+    from jaxgpis.sim.rollout import rollout
+
+    return jax.tree.map(np.asarray, rollout(scene, cfg, jax.random.key(1)))

@@ -10,31 +10,15 @@ import pytest
 
 pytest.importorskip("mujoco.mjx")
 
-from jaxgpis.shapes import Box  # noqa: E402
 from jaxgpis.sim.rollout import (  # noqa: E402
-    RolloutConfig,
     add_metrics,
     rollout,
 )
 from jaxgpis.sim.rollout_c import rollout_c  # noqa: E402
-from jaxgpis.sim.scenes import make_scene  # noqa: E402
 
 DURATION = 2.0
 
-
-@pytest.fixture(scope="module")
-def scene():
-    return make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return RolloutConfig(duration=DURATION)
-
-
-@pytest.fixture(scope="module")
-def run(scene, cfg):
-    return jax.tree.map(np.asarray, rollout(scene, cfg, jax.random.key(1)))
+# scene, cfg and run are session fixtures in tests/conftest.py (one compilation for both files)
 
 
 def test_c_mujoco_and_mjx_agree(scene, cfg, run):
