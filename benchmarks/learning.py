@@ -22,12 +22,19 @@ reported raw and divided by the prior variance ``k(x, x) = 1/l`` of the IMQ kern
 is not comparable across length scales). Finally it explores again *with* the fitted values.
 
 Results: tables on stdout, JSON in ``benchmarks/results/learning.json`` (and
-``learning_compare.json``).
+``learning_compare.json``). OpenBLAS runs single-threaded unless ``OPENBLAS_NUM_THREADS`` is set.
 """
 
 from __future__ import annotations
 
-import jax
+import os
+
+# Multi-threaded OpenBLAS (which NumPy, SciPy and XLA:CPU's LAPACK calls all use here) degrades
+# 10-60x when other jobs share the two cores: one thread gives stable timings. Set before the
+# first import of numpy; an explicit OPENBLAS_NUM_THREADS in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
