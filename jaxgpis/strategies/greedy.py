@@ -7,12 +7,8 @@ import jax.numpy as jnp
 
 from jaxgpis import gpis
 from jaxgpis.acquisition import Acquisition, variance
+from jaxgpis.control.tangent import tangent_projector  # eq. 15, shared with the controller
 from jaxgpis.gpis import GPISState
-
-
-def tangent_projector(n: jax.Array) -> jax.Array:
-    """``P_n = I - n n^T`` (eq. 15)."""
-    return jnp.eye(n.shape[-1], dtype=n.dtype) - jnp.outer(n, n)
 
 
 def projected_gradient(
