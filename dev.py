@@ -57,7 +57,7 @@ def main(argv: list[str]) -> int:
         elif task == "test-slow":
             run(PY, "-m", "pytest", "-q", "-m", "slow", *rest)
         elif task == "bench":
-            for script in sorted((ROOT / "benchmarks").glob("*.py")):
+            for script in sorted((ROOT / "benchmarks").glob("[!_]*.py")):
                 run(PY, script, *rest)
     except subprocess.CalledProcessError as e:
         return e.returncode
