@@ -13,8 +13,10 @@ inside a jitted exploration loop does not recompile as data arrive (the cost is 
 capacity, ``O(cap^3)`` per LML evaluation).
 
 GPIS targets are 0/1 occupancy labels, not samples of a smooth function: the LML optimum is the
-best *regression* model of those labels and need not give the best surface. ``docs/learning.md``
-measures when fitted values beat the paper's and when they do not.
+best *regression* model of those labels and need not give the best surface. On exploration data
+it interpolates (``sigma_n`` runs to its lower bound, ``l`` shrinks to 0.09-0.14) and its meshes
+are worse than with the paper's values; ``docs/learning.md`` has the measurements. Keep a noise
+floor (e.g. ``bounds={"noise": (0.05, 10.0)}``) when fitting GPIS data.
 
 Refitting every ``k`` updates during exploration::
 
@@ -26,15 +28,22 @@ Refitting every ``k`` updates during exploration::
     for t, (x, c) in enumerate(stream):            # tactile samples (x, label)
         state = add_(state, x, c)
         if (t + 1) % 100 == 0:                     # refit every k = 100 updates
-            params, info = learn.fit_hyperparameters(state, init=state.params)
+            params, info = learn.fit_hyperparameters(
+                state, init=state.params, bounds={"noise": (0.05, 10.0)}
+            )
             state = learn.refit(state, params)     # one Cholesky factorisation
 
-Warm-starting from ``state.params`` keeps each refit to a few L-BFGS iterations. Both calls are
+Warm-starting from ``state.params`` keeps each refit to a few L-BFGS iterations; bounds, steps,
+``tol`` and the learning rate are traced, so changing them does not recompile. Both calls are
 jittable, so the same pattern works inside a ``lax.scan`` with ``lax.cond(t % k == 0, ...)``.
+A refit costs ``O(cap^3)`` (a Cholesky and a ``G^{-1}`` per L-BFGS evaluation): about 0.25 s at
+``n = 500`` and 7 s at ``n = 2000`` in float64 on 2 cores.
 
 :func:`refactorize` (``refit`` with the state's own parameters) rebuilds the factor from the
-stored data; it is the remedy for round-off accumulated by long runs of incremental updates in
-float32 (measured in ``tests/test_float32_long.py``: not needed for 10,000 updates).
+stored data, discarding the round-off of incremental updates. Measured in
+``tests/test_float32_long.py``: with the paper's values 10,000 float32 updates need no remedy;
+with a small noise (``sigma_n = 0.05``) the error plateaus at 3-8x the float32 floor, and only a
+frequent refactorisation (every ~25 updates) brings it back.
 """
 
 from __future__ import annotations
@@ -124,7 +133,8 @@ def _gaussian_lml(G: jax.Array, r: jax.Array) -> jax.Array:
 def _gaussian_lml_jvp(primals, tangents):
     # d = 1/2 sum((alpha alpha^T - G^{-1}) * dG) - alpha . dr with alpha = G^{-1} r. Linear in
     # the tangents, so reverse mode transposes it: one Cholesky plus one G^{-1} (two triangular
-    # solves) per gradient, about 5x cheaper on CPU than autodiff through the factorisation.
+    # solves) per gradient, 1.5-1.7x faster on CPU than autodiff through the factorisation at
+    # n = 1000-2000.
     G, r = primals
     dG, dr = tangents
     L = jnp.linalg.cholesky(G)
