@@ -33,7 +33,12 @@ import numpy as np
 from jax import lax
 from jax.scipy.linalg import solve_triangular
 
-from jaxgpis.kernels import Kernel, cross_covariance, get_kernel, kernel_vector
+from jaxgpis.kernels import (
+    Kernel,
+    functional_covariance,
+    get_kernel,
+    kernel_vector,
+)
 
 
 class Status(enum.IntEnum):
@@ -78,16 +83,21 @@ class GPISParams:
         noise: observation noise standard deviation ``sigma_n``.
         prior_mean: constant prior mean ``m``.
         kernel: ``"imq"``, ``"se"``, ``"matern52"`` or a callable ``k(x1, x2, l) -> scalar``.
+        gradient_noise: noise standard deviation of each gradient component in gradient
+            (normal) observations (see :func:`add_gradient`); unused by value-only models. A row
+            observing ``a f(x) + v . grad f(x)`` has noise variance
+            ``a^2 noise^2 + |v|^2 gradient_noise^2``.
     """
 
     length_scale: Any = 0.2
     noise: Any = 0.3
     prior_mean: Any = 1.0
     kernel: Any = dataclasses.field(default="imq", metadata=dict(static=True))
+    gradient_noise: Any = 0.1
 
     def __post_init__(self):
         get_kernel(self.kernel)  # validates the name
-        for name in ("length_scale", "noise"):
+        for name in ("length_scale", "noise", "gradient_noise"):
             v = getattr(self, name)
             # validate host numbers only: unflattening passes placeholders inside
             # transformations, and reading a device array here would block on it at every
@@ -110,6 +120,7 @@ class GPISParams:
             length_scale=jnp.asarray(self.length_scale, dtype),
             noise=jnp.asarray(self.noise, dtype),
             prior_mean=jnp.asarray(self.prior_mean, dtype),
+            gradient_noise=jnp.asarray(self.gradient_noise, dtype),
         )
 
 
@@ -125,6 +136,10 @@ class GPISState(NamedTuple):
         status: int32 scalar, :class:`Status` of the last update.
         n_rejected: int32 scalar, number of rejected updates so far.
         params: :class:`GPISParams` with leaves in the state's dtype.
+        coef: None for a value-only model (the fast path), else ``(cap, d + 1)``: row ``i``
+            observes the linear functional ``coef[i, 0] f(X[i]) + coef[i, 1:] . grad f(X[i])``
+            (``(1, 0, ..)`` a value, ``(0, e_k)`` a partial derivative; see :func:`add_gradient`).
+            Create it with ``init(..., gradients=True)`` or :func:`enable_gradients`.
     """
 
     X: jax.Array
@@ -135,6 +150,7 @@ class GPISState(NamedTuple):
     status: jax.Array
     n_rejected: jax.Array
     params: GPISParams
+    coef: Any = None
 
     @property
     def capacity(self) -> int:
@@ -147,6 +163,11 @@ class GPISState(NamedTuple):
     @property
     def dtype(self):
         return self.X.dtype
+
+    @property
+    def has_gradients(self) -> bool:
+        """True if the state can hold gradient observations (``coef`` is not None)."""
+        return self.coef is not None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -206,15 +227,45 @@ def kappa(state: GPISState, x: jax.Array) -> jax.Array:
         ``(cap,)`` vector.
     """
     p = state.params
-    k = kernel_vector(p.kernel_fn, x, state.X, p.length_scale)
+    if state.coef is None:
+        k = kernel_vector(p.kernel_fn, x, state.X, p.length_scale)
+    else:
+        k = functional_covariance(p.kernel_fn, state.X, state.coef, x[None], None, p.length_scale)
+        k = k[:, 0]
     return jnp.where(_valid_mask(state), k, 0.0)
 
 
 def kappa_matrix(state: GPISState, Xq: jax.Array) -> jax.Array:
     """``(cap, m)`` cross-covariances of the buffer with ``(m, d)`` queries, zero in the padding."""
     p = state.params
-    K = cross_covariance(p.kernel_fn, state.X, Xq, p.length_scale)
+    K = functional_covariance(p.kernel_fn, state.X, state.coef, Xq, None, p.length_scale)
     return jnp.where(_valid_mask(state)[:, None], K, 0.0)
+
+
+def gram(params: GPISParams, X: jax.Array, coef: jax.Array | None = None) -> jax.Array:
+    """``G = K + noise`` of ``(n, d)`` observations (values, or linear functionals ``coef``)."""
+    K = functional_covariance(params.kernel_fn, X, coef, X, coef, params.length_scale)
+    return K + jnp.diag(noise_variance(params, coef, X.shape[0], X.dtype))
+
+
+def noise_variance(params: GPISParams, coef: jax.Array | None, n: int, dtype) -> jax.Array:
+    """``(n,)`` observation noise variances: ``a^2 sigma_n^2 + |v|^2 sigma_g^2`` per row."""
+    if coef is None:
+        return jnp.full((n,), params.noise**2, dtype)
+    a2 = coef[:, 0] ** 2
+    v2 = jnp.sum(coef[:, 1:] ** 2, axis=-1)
+    return a2 * params.noise**2 + v2 * params.gradient_noise**2
+
+
+def prior_values(params: GPISParams, coef: jax.Array | None, n: int, dtype) -> jax.Array:
+    """``(n,)`` prior means of the observations: ``m`` for values, ``0`` for derivatives."""
+    if coef is None:
+        return jnp.full((n,), params.prior_mean, dtype)
+    return coef[:, 0] * params.prior_mean
+
+
+def _value_coef(k: int, dim: int, dtype) -> jax.Array:
+    return jnp.zeros((k, dim + 1), dtype).at[:, 0].set(1.0)
 
 
 def _forward(state: GPISState, b: jax.Array) -> jax.Array:
@@ -235,14 +286,19 @@ def weights(state: GPISState) -> jax.Array:
 # construction
 
 
-def init(params: GPISParams, capacity: int, dim: int = 3, dtype=None) -> GPISState:
+def init(
+    params: GPISParams, capacity: int, dim: int = 3, dtype=None, gradients: bool = False
+) -> GPISState:
     """An empty GPIS with room for ``capacity`` observations.
 
     Args:
         params: hyperparameters.
         capacity: static buffer size (the cost of updates follows it; see :func:`ensure_capacity`).
+            A gradient observation takes ``d`` rows.
         dim: input dimension.
         dtype: float dtype; default is JAX's default float (float32, or float64 with x64 enabled).
+        gradients: allocate the ``coef`` buffer so the model can take gradient (normal)
+            observations besides values (:func:`add_gradient`, :func:`add_normal`).
 
     Returns:
         A state with ``n = 0`` (mean = prior mean everywhere, variance = ``k(x, x)``).
@@ -260,7 +316,19 @@ def init(params: GPISParams, capacity: int, dim: int = 3, dtype=None) -> GPISSta
         status=jnp.zeros((), jnp.int32),
         n_rejected=jnp.zeros((), jnp.int32),
         params=params.cast(dtype),
+        coef=_value_coef(capacity, dim, dtype) if gradients else None,
     )
+
+
+def enable_gradients(state: GPISState) -> GPISState:
+    """Host-side: the same model with a ``coef`` buffer, ready for gradient observations.
+
+    Its existing rows are values. The pytree structure changes (a new leaf), so jitted functions
+    retrace once; value-only models skip the functional bookkeeping entirely.
+    """
+    if state.coef is not None:
+        return state
+    return state._replace(coef=_value_coef(state.capacity, state.dim, state.dtype))
 
 
 def default_capacity(n: int) -> int:
@@ -269,7 +337,7 @@ def default_capacity(n: int) -> int:
     return int(math.ceil(n * 1.25 / 128.0) * 128)
 
 
-def fit(params: GPISParams, X, y, capacity: int | None = None) -> GPISState:
+def fit(params: GPISParams, X, y, capacity: int | None = None, coef=None) -> GPISState:
     """Build a GPIS from a batch of observations (one Cholesky factorisation).
 
     Args:
@@ -277,6 +345,9 @@ def fit(params: GPISParams, X, y, capacity: int | None = None) -> GPISState:
         X: ``(n, d)`` inputs, ``n >= 1``.
         y: ``(n,)`` targets.
         capacity: static buffer size ``>= n``; default :func:`default_capacity`.
+        coef: optional ``(n, d + 1)`` functional coefficients (see :class:`GPISState`): row
+            ``i`` observes ``coef[i, 0] f(X[i]) + coef[i, 1:] . grad f(X[i])``. Given, the
+            state holds gradient observations (``state.coef``); None fits values only.
 
     Returns:
         The state; its dtype follows ``X`` (float64 when x64 is enabled and X is float64).
@@ -299,28 +370,39 @@ def fit(params: GPISParams, X, y, capacity: int | None = None) -> GPISState:
     dtype = _float_dtype(X)
     X = X.astype(dtype)
     y = y.astype(dtype)
-    concrete = _is_concrete(params, X, y)
+    if coef is not None:
+        coef = jnp.asarray(coef, dtype)
+        if coef.shape != (n, dim + 1):
+            raise GPISError(f"fit: coef must have shape ({n}, {dim + 1}), got {coef.shape}")
+    concrete = _is_concrete(params, X, y, coef)
     if concrete and not (bool(jnp.isfinite(X).all()) and bool(jnp.isfinite(y).all())):
         raise GPISError("fit: the data contain NaN or inf", Status.NONFINITE)
-    state = _fit_impl(params.cast(dtype), X, y, capacity)
+    if concrete and coef is not None and not bool(jnp.isfinite(coef).all()):
+        raise GPISError("fit: coef contains NaN or inf", Status.NONFINITE)
+    state = _fit_impl(params.cast(dtype), X, y, capacity, coef)
     if concrete:
         _raise_for(state.status, "fit")
     return state
 
 
-def _fit_impl(params: GPISParams, X, y, capacity: int) -> GPISState:
+def _fit_impl(params: GPISParams, X, y, capacity: int, coef=None) -> GPISState:
     n, dim = X.shape
     dtype = X.dtype
-    G = cross_covariance(params.kernel_fn, X, X, params.length_scale)
-    G = G + params.noise**2 * jnp.eye(n, dtype=dtype)
+    G = gram(params, X, coef)
     L = jnp.linalg.cholesky(G)
     diag = jnp.diagonal(L)
     finite = jnp.isfinite(X).all() & jnp.isfinite(y).all()
+    if coef is not None:
+        finite = finite & jnp.isfinite(coef).all()
     ok_piv = jnp.isfinite(L).all() & jnp.all(diag**2 > _pivot_rtol(dtype) * jnp.diagonal(G))
-    w = solve_triangular(L, y - params.prior_mean, lower=True)
+    w = solve_triangular(L, y - prior_values(params, coef, n, dtype), lower=True)
     ok = finite & ok_piv
     status = jnp.where(finite, jnp.where(ok_piv, Status.OK, Status.BAD_PIVOT), Status.NONFINITE)
-    empty = init(params, capacity, dim, dtype)
+    empty = init(params, capacity, dim, dtype, gradients=coef is not None)
+    if coef is not None:
+        empty = empty._replace(
+            coef=empty.coef.at[:n].set(jnp.where(ok, coef, _value_coef(n, dim, dtype)))
+        )
     okf = ok.astype(dtype)
     Lt = empty.Lt.at[:n, :n].set(jnp.where(ok, L.T, jnp.eye(n, dtype=dtype)))
     return GPISState(
@@ -332,6 +414,7 @@ def _fit_impl(params: GPISParams, X, y, capacity: int) -> GPISState:
         status=status.astype(jnp.int32),
         n_rejected=(~ok).astype(jnp.int32),
         params=params,
+        coef=empty.coef,
     )
 
 
@@ -365,6 +448,9 @@ def resize(state: GPISState, capacity: int) -> GPISState:
         y=jnp.zeros((capacity,), dtype).at[:m].set(state.y[:m]),
         Lt=Lt,
         w=jnp.zeros((capacity,), dtype).at[:m].set(state.w[:m]),
+        coef=None
+        if state.coef is None
+        else _value_coef(capacity, state.dim, dtype).at[:m].set(state.coef[:m]),
     )
 
 
@@ -447,6 +533,9 @@ def _add_impl(state: GPISState, x, y) -> GPISState:
         w=state.w.at[idx].set(jnp.where(ok, w_new, state.w[idx])),
         n=n + ok.astype(jnp.int32),
     )
+    if state.coef is not None:
+        e0 = _value_coef(1, state.dim, dtype)[0]
+        new = new._replace(coef=state.coef.at[idx].set(jnp.where(ok, e0, state.coef[idx])))
     return _finish(state, new, status)
 
 
@@ -484,19 +573,26 @@ def add_many(state: GPISState, X, y) -> GPISState:
     return _add_many_impl(state, X, y)
 
 
-def _add_many_impl(state: GPISState, X, y) -> GPISState:
+def _add_many_impl(state: GPISState, X, y, C=None) -> GPISState:
     dtype = state.dtype
     X = X.astype(dtype)
     y = y.astype(dtype)
+    if C is not None:
+        if state.coef is None:
+            raise GPISError(_NO_COEF)
+        C = C.astype(dtype)
     p = state.params
     cap, n, k = state.capacity, state.n, X.shape[0]
-    Kc = kappa_matrix(state, X)  # (cap, k)
+    Kc = functional_covariance(p.kernel_fn, state.X, state.coef, X, C, p.length_scale)
+    Kc = jnp.where(_valid_mask(state)[:, None], Kc, 0.0)  # (cap, k)
     L21 = _forward(state, Kc)  # (cap, k), zero rows >= n
-    K22 = cross_covariance(p.kernel_fn, X, X, p.length_scale) + p.noise**2 * jnp.eye(k, dtype=dtype)
+    K22 = gram(p, X, C)
     S = K22 - L21.T @ L21
     L22 = jnp.linalg.cholesky(S)
     full = n + k > cap
     finite = jnp.isfinite(X).all() & jnp.isfinite(y).all()
+    if C is not None:
+        finite = finite & jnp.isfinite(C).all()
     piv_ok = jnp.isfinite(L22).all() & jnp.all(
         jnp.diagonal(L22) ** 2 > _pivot_rtol(dtype) * jnp.diagonal(K22)
     )
@@ -509,7 +605,7 @@ def _add_many_impl(state: GPISState, X, y) -> GPISState:
     start = jnp.minimum(n, cap - k)
     zero = jnp.zeros_like(start)
     L22s = jnp.where(ok, L22, jnp.eye(k, dtype=dtype))
-    w2 = solve_triangular(L22s, y - p.prior_mean - L21.T @ state.w, lower=True)
+    w2 = solve_triangular(L22s, y - prior_values(p, C, k, dtype) - L21.T @ state.w, lower=True)
     block = L21 + lax.dynamic_update_slice(jnp.zeros((cap, k), dtype), L22s.T, (start, zero))
     old_block = lax.dynamic_slice(state.Lt, (zero, start), (cap, k))
     old_X = lax.dynamic_slice(state.X, (start, zero), (k, state.dim))
@@ -522,10 +618,166 @@ def _add_many_impl(state: GPISState, X, y) -> GPISState:
         w=lax.dynamic_update_slice(state.w, jnp.where(ok, w2, old_w), (start,)),
         n=n + jnp.where(ok, k, 0).astype(jnp.int32),
     )
+    if state.coef is not None:
+        Cn = _value_coef(k, state.dim, dtype) if C is None else C
+        old_C = lax.dynamic_slice(state.coef, (start, zero), (k, state.dim + 1))
+        new = new._replace(
+            coef=lax.dynamic_update_slice(state.coef, jnp.where(ok, Cn, old_C), (start, zero))
+        )
     return _finish(state, new, status)
 
 
 _add_many_jit = jax.jit(_add_many_impl)
+
+_NO_COEF = (
+    "this GPIS state holds values only; create it with init(..., gradients=True) or "
+    "enable_gradients(state) before adding gradient observations"
+)
+
+
+def add_observations(state: GPISState, X, coef, y) -> GPISState:
+    """Add ``k`` linear observations ``y_i = coef[i, 0] f(X[i]) + coef[i, 1:] . grad f(X[i])``.
+
+    The general form of :func:`add_many` (a block append of ``k`` rows, all or nothing); values,
+    partial and directional derivatives can be mixed in one block. The noise variance of a row is
+    ``coef[i, 0]^2 noise^2 + |coef[i, 1:]|^2 gradient_noise^2`` and its prior mean
+    ``coef[i, 0] m``. Eager calls on a value-only state enable gradients first (host-side);
+    under ``jit`` the state must already have them (:func:`enable_gradients`).
+
+    Args:
+        state: current state.
+        X: ``(k, d)`` points.
+        coef: ``(k, d + 1)`` functional coefficients.
+        y: ``(k,)`` observed values.
+    """
+    X = _check_points(X, state.dim, "add_observations", batch=True)
+    k = X.shape[0]
+    coef = jnp.asarray(coef)
+    y = jnp.asarray(y)
+    if coef.shape != (k, state.dim + 1) or y.shape != (k,):
+        raise GPISError(
+            f"add_observations: need coef ({k}, {state.dim + 1}) and y ({k},), got "
+            f"{coef.shape} and {y.shape}"
+        )
+    if k == 0:
+        return state
+    if k > state.capacity:
+        raise GPISError(
+            f"add_observations: {k} rows exceed the capacity {state.capacity}", Status.FULL
+        )
+    concrete = _is_concrete(state, X, coef, y)
+    if concrete:
+        if not all(bool(jnp.isfinite(a).all()) for a in (X, coef, y)):
+            raise GPISError(
+                f"add_observations: {_STATUS_MESSAGES[Status.NONFINITE]}", Status.NONFINITE
+            )
+        if int(state.n) + k > state.capacity:
+            raise GPISError(f"add_observations: {_STATUS_MESSAGES[Status.FULL]}", Status.FULL)
+        new = _add_obs_jit(enable_gradients(state), X, y, coef)
+        _raise_for(new.status, "add_observations")
+        return new
+    if state.coef is None:
+        raise GPISError(f"add_observations: {_NO_COEF}")
+    return _add_many_impl(state, X, y, coef)
+
+
+_add_obs_jit = jax.jit(_add_many_impl)
+
+
+def gradient_coef(dim: int, directions=None, value: bool = False, dtype=None) -> jax.Array:
+    """Coefficients (for :func:`add_observations`) of derivative observations at one point.
+
+    Args:
+        dim: input dimension ``d``.
+        directions: ``(m, d)`` directions ``v`` (rows observe ``v . grad f``); default the axes.
+        value: prepend a value row ``(1, 0, ..)``.
+        dtype: float dtype.
+
+    Returns:
+        ``(m [+1], d + 1)`` coefficient rows.
+    """
+    dtype = dtype or jnp.result_type(float)
+    V = jnp.eye(dim, dtype=dtype) if directions is None else jnp.asarray(directions, dtype)
+    C = jnp.concatenate([jnp.zeros((V.shape[0], 1), dtype), V], axis=1)
+    if value:
+        C = jnp.concatenate([_value_coef(1, dim, dtype), C], axis=0)
+    return C
+
+
+def add_gradient(state: GPISState, x, g, value=None) -> GPISState:
+    """Observe the gradient ``grad f(x) = g``: appends ``d`` rows (``d + 1`` with a value).
+
+    Args:
+        state: current state (with gradients, see :func:`add_observations`).
+        x: ``(d,)`` point.
+        g: ``(d,)`` observed gradient.
+        value: optionally also observe ``f(x) = value`` in the same block (e.g. ``0.0`` for a
+            contact with a measured normal).
+    """
+    x = _check_points(x, state.dim, "add_gradient", batch=False)
+    g = jnp.asarray(g)
+    if g.shape != (state.dim,):
+        raise GPISError(f"add_gradient: g must have shape ({state.dim},), got {g.shape}")
+    dtype = state.dtype
+    C = gradient_coef(state.dim, value=value is not None, dtype=dtype)
+    y = g.astype(dtype)
+    if value is not None:
+        y = jnp.concatenate([jnp.asarray(value, dtype).reshape(1), y])
+    X = jnp.broadcast_to(x.astype(dtype), (C.shape[0], state.dim))
+    return add_observations(state, X, C, y)
+
+
+def tangent_basis(normal: jax.Array) -> jax.Array:
+    """``(d - 1, d)`` orthonormal rows spanning the plane orthogonal to a unit ``(d,)`` normal.
+
+    Branch-free (a Householder reflection that maps ``e_0`` to ``-sign(n_0) n``), so it is
+    smooth in ``normal`` away from ``n_0 = 0`` and works under ``jit``/``vmap``.
+    """
+    d = normal.shape[-1]
+    s = jnp.where(normal[0] >= 0, 1.0, -1.0).astype(normal.dtype)
+    u = normal + s * jnp.eye(d, dtype=normal.dtype)[0]
+    H = jnp.eye(d, dtype=normal.dtype) - 2.0 * jnp.outer(u, u) / jnp.dot(u, u)
+    return H[1:]
+
+
+def add_normal(state: GPISState, x, normal, magnitude=None, value=None) -> GPISState:
+    """Observe a measured surface normal at ``x`` (the normal is ``grad f / |grad f|``, eq. 5).
+
+    A normal fixes the direction of the gradient but not its length, so two forms exist:
+
+    * ``magnitude=None`` (default): the ``d - 1`` tangential derivatives are zero
+      (``t . grad f(x) = 0`` for an orthonormal tangent basis) -- no assumption on the gradient's
+      length; the sign of the normal is carried by the value data around it.
+    * ``magnitude=s``: the full gradient ``grad f(x) = s n`` (``d`` rows), as in Dragiev et al.;
+      ``s`` must match the model's slope at the surface (about ``1 / length_scale`` ... see
+      docs), or the level set is pulled towards or away from the data.
+
+    Args:
+        state: current state (with gradients, see :func:`add_observations`).
+        x: ``(d,)`` point.
+        normal: ``(d,)`` outward normal (normalised here; zero or non-finite is rejected).
+        magnitude: None or the gradient length ``s``.
+        value: optionally also observe ``f(x) = value`` in the same block (``0.0`` on contact).
+    """
+    x = _check_points(x, state.dim, "add_normal", batch=False)
+    normal = jnp.asarray(normal, state.dtype)
+    if normal.shape != (state.dim,):
+        raise GPISError(f"add_normal: normal must have shape ({state.dim},), got {normal.shape}")
+    norm = jnp.linalg.norm(normal)
+    if _is_concrete(normal) and not (bool(jnp.isfinite(norm)) and float(norm) > 0):
+        raise GPISError("add_normal: the normal must be finite and non-zero", Status.NONFINITE)
+    # inside jit a zero normal gives NaN directions, which the block append rejects (NONFINITE)
+    n_hat = normal / norm
+    dtype = state.dtype
+    if magnitude is None:
+        dirs, y = tangent_basis(n_hat), jnp.zeros((state.dim - 1,), dtype)
+    else:
+        dirs, y = jnp.eye(state.dim, dtype=dtype), jnp.asarray(magnitude, dtype) * n_hat
+    C = gradient_coef(state.dim, dirs, value=value is not None, dtype=dtype)
+    if value is not None:
+        y = jnp.concatenate([jnp.asarray(value, dtype).reshape(1), y])
+    X = jnp.broadcast_to(x.astype(dtype), (C.shape[0], state.dim))
+    return add_observations(state, X, C, y)
 
 
 def remove(state: GPISState, i) -> GPISState:
@@ -584,9 +836,14 @@ def _remove_core(state: GPISState, i) -> GPISState:
     Lt, _ = lax.fori_loop(i, n - 1, body, (Lt, x))
     X = jnp.where(last[:, None], 0.0, state.X[src])
     y = jnp.where(last, 0.0, state.y[src])
+    coef = None
+    if state.coef is not None:
+        e0 = _value_coef(1, state.dim, dtype)[0]
+        coef = jnp.where(last[:, None], e0, state.coef[src])
     valid = idx < n - 1
-    w = solve_triangular(Lt.T, jnp.where(valid, y - state.params.prior_mean, 0.0), lower=True)
-    return state._replace(X=X, y=y, Lt=Lt.astype(dtype), w=w, n=n - 1)
+    prior = prior_values(state.params, coef, cap, dtype)
+    w = solve_triangular(Lt.T, jnp.where(valid, y - prior, 0.0), lower=True)
+    return state._replace(X=X, y=y, Lt=Lt.astype(dtype), w=w, n=n - 1, coef=coef)
 
 
 _remove_jit = jax.jit(_remove_impl)

@@ -90,6 +90,20 @@ def _matern52_radial(d2, l):
 
 matern52.radial = _matern52_radial
 
+
+def _matern52_jets(d2, l):
+    # closed forms in s = r^2 (autodiff of the profile would give 0 * inf at r = 0):
+    # phi' = -(a^2 / 6)(1 + a r) e^{-a r}, phi'' = (a^4 / 12) e^{-a r}, a = sqrt(5) / l
+    positive = d2 > 0
+    r = jnp.where(positive, jnp.sqrt(jnp.where(positive, d2, 1.0)), 0.0)
+    a = jnp.sqrt(5.0).astype(r.dtype) / l
+    e = jnp.exp(-a * r)
+    phi = (1.0 + a * r + a**2 * d2 / 3.0) * e
+    return phi, -(a**2 / 6.0) * (1.0 + a * r) * e, (a**4 / 12.0) * e
+
+
+matern52.radial_jets = _matern52_jets
+
 KERNELS: dict[str, Kernel] = {
     "imq": imq,
     "se": squared_exponential,
@@ -149,3 +163,116 @@ def kernel_vector(kernel: Kernel, x: jax.Array, X: jax.Array, length_scale: jax.
             d2 = d2 + (x[a] - X[:, a]) ** 2
         return radial(d2, length_scale)
     return jax.vmap(kernel, in_axes=(None, 0, None))(x, X, length_scale)
+
+
+# ----------------------------------------------------------------------------------------------
+# linear functionals: values and directional derivatives (gradient observations)
+
+
+def radial_jets(kernel: Kernel):
+    """``(phi, phi', phi'')`` of a radial kernel as functions of ``(s = r^2, l)``, or None.
+
+    Uses the kernel's ``radial_jets`` attribute if it has one (Matern-5/2 does: its profile is
+    not smooth in ``s`` at 0 under autodiff), else nested forward-mode autodiff of ``radial``.
+    """
+    jets = getattr(kernel, "radial_jets", None)
+    if jets is not None:
+        return jets
+    radial = getattr(kernel, "radial", None)
+    if radial is None:
+        return None
+
+    def by_autodiff(s, l):
+        one = jnp.ones_like(s)
+        first = lambda t: jax.jvp(lambda u: radial(u, l), (t,), (one,))  # noqa: E731
+        (phi, d1), (_, d2) = jax.jvp(first, (s,), (one,))
+        return phi, d1, d2
+
+    return by_autodiff
+
+
+def functional_covariance(
+    kernel: Kernel,
+    X1: jax.Array,
+    C1: jax.Array | None,
+    X2: jax.Array,
+    C2: jax.Array | None,
+    length_scale: jax.Array,
+) -> jax.Array:
+    """Covariance of linear observations ``a f(x) + v . grad f(x)`` of a GP with kernel ``k``.
+
+    Row ``i`` of a coefficient matrix ``C = [a | v]`` (shape ``(n, d + 1)``) describes the
+    functional ``L_i f = a_i f(x_i) + v_i . grad f(x_i)``: ``(1, 0)`` is a value, ``(0, e_k)`` the
+    k-th partial derivative. The covariance is ``c_i^T J(x_i, x_j) c_j`` with the joint
+    covariance ``J = [[k, d_2 k], [d_1 k, d_1 d_2^T k]]`` of ``(f, grad f)``. For a radial
+    kernel ``k = phi(|x - x'|^2)`` with ``r = x_i - x_j`` this is::
+
+        a_i a_j phi - 2 phi' (a_i r.v_j - a_j r.v_i + v_i.v_j) - 4 phi'' (r.v_i)(r.v_j)
+
+    (closed form, matrix products only); any other kernel goes through nested ``jax.jvp`` per
+    pair. ``C = None`` means all rows are values (then this equals :func:`cross_covariance`).
+
+    Args:
+        kernel: kernel of two points.
+        X1: ``(n1, d)`` points.
+        C1: ``(n1, d + 1)`` coefficients or None.
+        X2: ``(n2, d)`` points.
+        C2: ``(n2, d + 1)`` coefficients or None.
+        length_scale: scalar.
+
+    Returns:
+        ``(n1, n2)`` covariance matrix.
+    """
+    if C1 is None and C2 is None:
+        return cross_covariance(kernel, X1, X2, length_scale)
+    jets = radial_jets(kernel)
+    if jets is None:
+        return _functional_autodiff(kernel, X1, C1, X2, C2, length_scale)
+    dt = jnp.result_type(X1, X2)
+    shape = (X1.shape[0], X2.shape[0])
+    d2 = jnp.zeros(shape, dt)
+    rv1 = jnp.zeros(shape, dt)  # r . v_i  (r = x_i - x_j, v_i from C1)
+    rv2 = jnp.zeros(shape, dt)  # r . v_j
+    for a in range(X1.shape[-1]):
+        diff = X1[:, a, None] - X2[None, :, a]
+        d2 = d2 + diff**2
+        if C1 is not None:
+            rv1 = rv1 + diff * C1[:, 1 + a, None]
+        if C2 is not None:
+            rv2 = rv2 + diff * C2[None, :, 1 + a]
+    phi, dphi, ddphi = jets(d2, length_scale)
+    a1 = 1.0 if C1 is None else C1[:, 0, None]
+    a2 = 1.0 if C2 is None else C2[None, :, 0]
+    lin = jnp.zeros(shape, dt)
+    if C2 is not None:
+        lin = lin + a1 * rv2
+    if C1 is not None:
+        lin = lin - a2 * rv1
+    cov = a1 * a2 * phi
+    if C1 is not None and C2 is not None:
+        lin = lin + C1[:, 1:] @ C2[:, 1:].T
+        cov = cov - 4.0 * ddphi * rv1 * rv2
+    return cov - 2.0 * dphi * lin
+
+
+def _functional_autodiff(kernel, X1, C1, X2, C2, length_scale):
+    d = X1.shape[-1]
+    dt = jnp.result_type(X1, X2)
+    e0 = jnp.zeros((d + 1,), dt).at[0].set(1.0)
+    C1 = jnp.broadcast_to(e0, (X1.shape[0], d + 1)) if C1 is None else C1
+    C2 = jnp.broadcast_to(e0, (X2.shape[0], d + 1)) if C2 is None else C2
+
+    def pair(x1, c1, x2, c2):
+        zero, one = jnp.zeros((), dt), jnp.ones((), dt)
+
+        def along1(t1):
+            def along2(t2):
+                return kernel(x1 + t1 * c1[1:], x2 + t2 * c2[1:], length_scale)
+
+            return jax.jvp(along2, (zero,), (one,))
+
+        (k, k2), (k1, k12) = jax.jvp(along1, (zero,), (one,))
+        return c1[0] * c2[0] * k + c1[0] * k2 + c2[0] * k1 + k12
+
+    row = jax.vmap(pair, in_axes=(None, None, 0, 0))
+    return jax.vmap(row, in_axes=(0, 0, None, None))(X1, C1, X2, C2)

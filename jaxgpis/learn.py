@@ -48,6 +48,7 @@ frequent refactorisation (every ~25 updates) brings it back.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from collections.abc import Mapping
@@ -59,8 +60,7 @@ import optax
 from jax import lax
 from jax.scipy.linalg import cho_solve, solve_triangular
 
-from jaxgpis.gpis import GPISError, GPISParams, GPISState, Status
-from jaxgpis.kernels import cross_covariance
+from jaxgpis.gpis import GPISError, GPISParams, GPISState, Status, gram, prior_values
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -106,11 +106,13 @@ class FitResult(NamedTuple):
 # log marginal likelihood
 
 
-def _masked_gram(params: GPISParams, X: jax.Array, mask: jax.Array | None) -> jax.Array:
-    """``G = K + sigma_n^2 I`` with masked rows/columns replaced by the identity."""
+def _masked_gram(
+    params: GPISParams, X: jax.Array, mask: jax.Array | None, coef: jax.Array | None = None
+) -> jax.Array:
+    """``G = K + noise`` with masked rows/columns replaced by the identity."""
     n = X.shape[0]
     eye = jnp.eye(n, dtype=X.dtype)
-    G = cross_covariance(params.kernel_fn, X, X, params.length_scale) + params.noise**2 * eye
+    G = gram(params, X, coef)
     if mask is not None:
         G = jnp.where(mask[:, None] & mask[None, :], G, eye)
     return G
@@ -147,7 +149,11 @@ def _gaussian_lml_jvp(primals, tangents):
 
 
 def log_marginal_likelihood(
-    params: GPISParams, X: jax.Array, y: jax.Array, mask: jax.Array | None = None
+    params: GPISParams,
+    X: jax.Array,
+    y: jax.Array,
+    mask: jax.Array | None = None,
+    coef: jax.Array | None = None,
 ) -> jax.Array:
     """GP log marginal likelihood of ``y`` at ``X``; differentiable in the params' leaves.
 
@@ -161,14 +167,16 @@ def log_marginal_likelihood(
         X: ``(N, d)`` inputs.
         y: ``(N,)`` targets.
         mask: optional ``(N,)`` bool, True for the rows that count.
+        coef: optional ``(N, d + 1)`` functional coefficients of gradient observations (see
+            :class:`jaxgpis.GPISState`); None for values only.
 
     Returns:
         Scalar LML in the dtype of ``X``; NaN if ``G`` is not numerically positive definite.
     """
     X = _float(X)
     y = jnp.asarray(y, X.dtype)
-    G = _masked_gram(params, X, mask)
-    r = y - params.prior_mean
+    G = _masked_gram(params, X, mask, coef)
+    r = y - prior_values(params, coef, X.shape[0], X.dtype)
     if mask is None:
         n = jnp.asarray(X.shape[0], X.dtype)
     else:
@@ -197,7 +205,7 @@ def state_log_marginal_likelihood(state: GPISState, params: GPISParams | None = 
         Scalar LML.
     """
     if params is not None:
-        return log_marginal_likelihood(params, state.X, state.y, _valid_mask(state))
+        return log_marginal_likelihood(params, state.X, state.y, _valid_mask(state), state.coef)
     valid = _valid_mask(state)
     logdiag = jnp.where(valid, jnp.log(jnp.where(valid, jnp.diagonal(state.Lt), 1.0)), 0.0)
     n = state.n.astype(state.dtype)
@@ -240,11 +248,11 @@ def _unpack(u: jax.Array, base: GPISParams, st: _Static, dy: _Dynamic) -> GPISPa
     m = base.prior_mean
     if st.learn_prior_mean:
         m = _to_box(u[2], dy.lo[2], dy.hi[2]) if st.mean_bounded else u[2]
-    return GPISParams(
+    return dataclasses.replace(
+        base,
         length_scale=jnp.exp(_to_box(u[0], dy.lo[0], dy.hi[0])),
         noise=jnp.exp(_to_box(u[1], dy.lo[1], dy.hi[1])),
         prior_mean=m,
-        kernel=base.kernel,
     )
 
 
@@ -331,23 +339,18 @@ def _run_lbfgs(obj, u0, static: _Static, dy: _Dynamic):
     return u, it, f, f0, g, reason
 
 
-def _fit_impl(X, y, mask, init: GPISParams, dy: _Dynamic, static: _Static):
+def _fit_impl(X, y, mask, init: GPISParams, dy: _Dynamic, static: _Static, coef=None):
     dtype = X.dtype
     n = jnp.maximum(jnp.sum(mask), 1).astype(dtype)
 
     def obj(u):
-        return -log_marginal_likelihood(_unpack(u, init, static, dy), X, y, mask) / n
+        return -log_marginal_likelihood(_unpack(u, init, static, dy), X, y, mask, coef) / n
 
     u0 = _pack(init, static, dy)
     run = _run_lbfgs if static.optimizer == "lbfgs" else _run_adam
     u, it, f, f0, g, reason = run(obj, u0, static, dy)
     p = _unpack(u, init, static, dy)
-    params = GPISParams(
-        length_scale=p.length_scale.astype(dtype),
-        noise=p.noise.astype(dtype),
-        prior_mean=jnp.asarray(p.prior_mean, dtype),
-        kernel=init.kernel,
-    )
+    params = p.cast(dtype)
     reason = reason.astype(jnp.int32)
     result = FitResult(
         lml=-f * n,
@@ -438,7 +441,7 @@ def fit_hyperparameters(
             f"fit_hyperparameters: optimizer must be 'lbfgs' or 'adam', got {optimizer!r}"
         )
     if isinstance(data, GPISState):
-        X, y, mask = data.X, data.y, _valid_mask(data)
+        X, y, mask, coef = data.X, data.y, _valid_mask(data), data.coef
         init = data.params if init is None else init
     else:
         if not isinstance(data, tuple | list) or len(data) not in (2, 3):
@@ -449,6 +452,7 @@ def fit_hyperparameters(
         y = jnp.asarray(data[1], X.dtype)
         mask = jnp.ones(X.shape[:1], bool) if len(data) == 2 else jnp.asarray(data[2], bool)
         init = GPISParams() if init is None else init
+        coef = None
     if X.ndim != 2 or y.shape != X.shape[:1] or mask.shape != X.shape[:1]:
         raise ValueError(
             f"fit_hyperparameters: need X (N, d), y (N,), mask (N,); got {X.shape}, {y.shape}, "
@@ -470,7 +474,7 @@ def fit_hyperparameters(
         tol=jnp.asarray(tol, dtype),
         learning_rate=jnp.asarray(learning_rate, dtype),
     )
-    return _fit_jit(X, y, mask, init.cast(dtype), dy, static=static)
+    return _fit_jit(X, y, mask, init.cast(dtype), dy, static=static, coef=coef)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -485,13 +489,14 @@ def _is_concrete(*trees: Any) -> bool:
 def _refit_impl(state: GPISState, params: GPISParams) -> GPISState:
     dtype = state.dtype
     mask = _valid_mask(state)
-    G = _masked_gram(params, state.X, mask)
+    G = _masked_gram(params, state.X, mask, state.coef)
     L = jnp.linalg.cholesky(G)
     diag = jnp.diagonal(L)
     rtol = 100.0 * float(jnp.finfo(dtype).eps)
     finite = jnp.isfinite(L).all() & jnp.isfinite(state.X).all() & jnp.isfinite(state.y).all()
     ok = finite & jnp.all(diag**2 > rtol * jnp.diagonal(G))
-    r = jnp.where(mask, state.y - params.prior_mean, 0.0)
+    prior = prior_values(params, state.coef, state.capacity, dtype)
+    r = jnp.where(mask, state.y - prior, 0.0)
     Ls = jnp.where(ok, L, jnp.eye(state.capacity, dtype=dtype))
     w = solve_triangular(Ls, r, lower=True)
     status = jnp.where(finite, jnp.where(ok, Status.OK, Status.BAD_PIVOT), Status.NONFINITE)

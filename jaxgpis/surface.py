@@ -65,7 +65,7 @@ def _mean_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
 def _normal_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
     p = state.params
     radial = getattr(p.kernel_fn, "radial", None)
-    if radial is not None:
+    if radial is not None and state.coef is None:
         # grad mu(x) = sum_i b_i k'(|x - x_i|^2) 2 (x - x_i), with k' by autodiff of the radial
         # profile: two matrix-vector products instead of a reverse pass over the batch
         d2 = pairwise_sqdist(state.X, X)
