@@ -28,6 +28,7 @@ import jax
 import numpy as np
 from scipy.spatial import cKDTree
 
+from jaxgpis import surface
 from jaxgpis.shapes import Shape, _numpy_rng
 
 __all__ = ["as_points", "hausdorff", "chamfer", "travel_length", "History"]
@@ -137,6 +138,26 @@ def chamfer(a: Any, b: Any, n_samples: int = 20000, key: Any = None) -> float:
     """
     A, B = _both(a, b, n_samples, key)
     return float(0.5 * (_directed(A, B).mean() + _directed(B, A).mean()))
+
+
+def normal_error(state: Any, points: Any, true_normals: Any) -> float:
+    """Mean angle (degrees) between the GP normal (eq. 5) and the true normal at given points.
+
+    Args:
+        state: a :class:`jaxgpis.GPISState`.
+        points: ``(N, 3)`` points, usually samples of the true surface.
+        true_normals: ``(N, 3)`` unit normals of the true surface there.
+
+    Returns:
+        The mean angle in degrees (0 = perfect; 90 = no information, e.g. a zero GP gradient).
+    """
+    P = _check_points(np.asarray(points, np.float64), "points")
+    N = _check_points(np.asarray(true_normals, np.float64), "true_normals")
+    if len(P) != len(N):
+        raise ValueError(f"normal_error: {len(P)} points but {len(N)} normals")
+    est = np.asarray(surface.evaluate_normals(state, P.astype(state.dtype)), np.float64)
+    cos = np.sum(est * N, axis=1) / np.maximum(np.linalg.norm(N, axis=1), 1e-300)
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
 
 
 def travel_length(path: Any) -> float:

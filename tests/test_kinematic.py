@@ -113,3 +113,26 @@ def test_slide_step_wraps_around_a_convex_edge():
     q = np.asarray(K.slide_step(BOX, s, p, d, 0.01))
     assert abs(float(BOX.sdf(jnp.asarray(q)))) < 1e-6
     assert q[0] < 0.25 - 1e-3 and q[2] == pytest.approx(0.125, abs=1e-6)  # on the top face now
+
+
+def test_normal_observations_in_the_simulator():
+    """normals="tangent": 3 GP rows per contact, and the GP normal at the contacts follows the
+    true normal there."""
+    sphere = shapes.Sphere(radius=0.15)
+    kw = dict(FAST, checkpoint=0.5, hausdorff_samples=500)
+    with_n = K.explore(sphere, "greedy", budget=0.5, key=0, normals="tangent", **kw)
+    assert with_n.state.has_gradients
+    n = int(with_n.state.n)
+    coef = np.asarray(with_n.state.coef[:n])
+    values = coef[:, 0] != 0
+    contacts = values & (np.asarray(with_n.state.y[:n]) == 0)
+    assert (~values).sum() == 2 * contacts.sum() > 20
+    X = np.asarray(with_n.state.X[:n])[contacts]
+    true = X / np.linalg.norm(X, axis=1, keepdims=True)
+    from jaxgpis import metrics
+
+    err = metrics.normal_error(with_n.state, X, true)
+    assert err < 5.0, err
+    assert np.isfinite(with_n.normal_error).all() and len(with_n.normal_error) == len(with_n.travel)
+    with pytest.raises(ValueError, match="normals"):
+        K.ExploreConfig(normals="magic")

@@ -63,6 +63,12 @@ class ExploreConfig:
         u_threshold: stop when the uncertainty measure falls below it (None: budget only).
         hausdorff_samples: samples of each surface for the Hausdorff distance.
         margin: metric/planning meshes cover the object's bounds plus this margin (m).
+        normals: also record the surface normal at every contact (a sensor that measures
+            normals, e.g. from the force direction): ``"none"`` (default, the paper),
+            ``"tangent"`` (zero tangential derivatives, 2 extra GP rows per contact) or
+            ``"gradient"`` (full gradient ``normal_magnitude * n``, 3 extra rows); see
+            :func:`jaxgpis.add_normal`. The idealised sensor reads the true shape's normal.
+        normal_magnitude: gradient length for ``normals="gradient"``.
     """
 
     alpha: float = 0.04
@@ -82,6 +88,33 @@ class ExploreConfig:
     u_threshold: float | None = None
     hausdorff_samples: int = 4000
     margin: float = 0.2
+    normals: str = "none"
+    normal_magnitude: float = 5.0
+
+    def __post_init__(self):
+        if self.normals not in _NORMAL_MODES:
+            raise ValueError(
+                f"ExploreConfig.normals must be one of {sorted(_NORMAL_MODES)}, got "
+                f"{self.normals!r}"
+            )
+
+    @property
+    def rows_per_contact(self) -> int:
+        """GP rows one contact sample takes (1 value + the normal rows)."""
+        return _NORMAL_MODES[self.normals]
+
+
+_NORMAL_MODES = {"none": 1, "tangent": 3, "gradient": 4}
+
+
+def _observe_contact(state, shape, p, normals: str, magnitude: float):
+    """Record a contact at ``p`` (value 0) and, if the sensor gives them, its normal."""
+    zero = jnp.zeros((), p.dtype)
+    if normals == "none":
+        return gpis.add(state, p, zero)
+    n = shape.normal(p)
+    mag = None if normals == "tangent" else magnitude
+    return gpis.add_normal(state, p, n, magnitude=mag, value=zero)
 
 
 @dataclasses.dataclass
@@ -103,6 +136,8 @@ class ExploreResult:
         mesh: the final metric mesh (or None).
         seconds: wall time.
         message: a human-readable note (e.g. why there was no contact).
+        normal_error: ``(K,)`` mean angle (degrees) between the GP normal and the true normal
+            at the true-surface samples (:func:`jaxgpis.metrics.normal_error`).
     """
 
     strategy: str
@@ -119,6 +154,7 @@ class ExploreResult:
     mesh: Any
     seconds: float
     message: str = ""
+    normal_error: np.ndarray | None = None
 
     def at(self, travel: float, field: str = "uncertainty") -> float:
         """``field`` at a travel length, linearly interpolated between checkpoints.
@@ -190,9 +226,34 @@ def ray_cast(shape: Shape, origin, direction, max_distance: float = 3.0, tol: fl
 # jitted sliding segments
 
 
-@partial(jax.jit, static_argnames=("shape", "acquisition", "spacing", "alpha", "max_steps"))
+@partial(
+    jax.jit,
+    static_argnames=(
+        "shape",
+        "acquisition",
+        "spacing",
+        "alpha",
+        "max_steps",
+        "normals",
+        "magnitude",
+    ),
+)
 def _greedy_segment(
-    state, p, prev, travel, target, path, count, *, shape, acquisition, spacing, alpha, max_steps
+    state,
+    p,
+    prev,
+    travel,
+    target,
+    path,
+    count,
+    *,
+    shape,
+    acquisition,
+    spacing,
+    alpha,
+    max_steps,
+    normals="none",
+    magnitude=5.0,
 ):
     """Greedy sliding until ``travel >= target``: one GP update and one eq.-28 step per sample."""
 
@@ -214,7 +275,10 @@ def _greedy_segment(
         # samples are taken per distance travelled: a blocked step records nothing
         moved = step >= 0.5 * spacing
         state = jax.lax.cond(
-            moved, lambda s: gpis.add(s, p_new, jnp.zeros((), p.dtype)), lambda s: s, state
+            moved,
+            lambda s: _observe_contact(s, shape, p_new, normals, magnitude),
+            lambda s: s,
+            state,
         )
         path = path.at[jnp.minimum(count, path.shape[0] - 1)].set(p_new)
         stall = jnp.where(moved, 0, stall + 1)
@@ -225,9 +289,22 @@ def _greedy_segment(
     return state, p, prev, travel, path, count
 
 
-@partial(jax.jit, static_argnames=("shape", "spacing", "max_steps"))
+@partial(jax.jit, static_argnames=("shape", "spacing", "max_steps", "normals", "magnitude"))
 def _follow_segment(
-    state, p, waypoints, n_wp, travel, budget, path, count, *, shape, spacing, max_steps
+    state,
+    p,
+    waypoints,
+    n_wp,
+    travel,
+    budget,
+    path,
+    count,
+    *,
+    shape,
+    spacing,
+    max_steps,
+    normals="none",
+    magnitude=5.0,
 ):
     """Slide towards successive waypoints (projected into the GP tangent plane), sampling."""
 
@@ -248,7 +325,10 @@ def _follow_segment(
         # by the true surface) is skipped
         moved = step >= 0.5 * spacing
         state = jax.lax.cond(
-            moved, lambda s: gpis.add(s, p_new, jnp.zeros((), p.dtype)), lambda s: s, state
+            moved,
+            lambda s: _observe_contact(s, shape, p_new, normals, magnitude),
+            lambda s: s,
+            state,
         )
         path = path.at[jnp.minimum(count, path.shape[0] - 1)].set(p_new)
         count = count + moved.astype(count.dtype)
@@ -272,28 +352,35 @@ class _Run:
         self.key = key
         self.bounds = shape.bounds(margin=cfg.margin)
         # capacity for every sample of the whole budget (no growth inside the jitted loop)
-        n_max = int(budget / cfg.spacing * 1.3) + 400
+        rows = cfg.rows_per_contact
+        n_max = int(budget / cfg.spacing * 1.3) * rows + 400
         if strategy in ("random_probe", "active_probe"):
-            per = 1 + int(cfg.approach_length / cfg.spacing)
+            per = rows + int(cfg.approach_length / cfg.spacing)
             n_max = int(budget / cfg.lift_cost + 2) * per + 400
         self.capacity = int(math.ceil(n_max / 128) * 128)
         dtype = jnp.result_type(float)
-        self.state = gpis.init(params, self.capacity, 3, dtype)
+        self.state = gpis.init(params, self.capacity, 3, dtype, gradients=cfg.normals != "none")
         self.path: list[np.ndarray] = []
         self.contact: list[bool] = []
         self.touches: list[np.ndarray] = []
-        self.hist = {k: [] for k in ("travel", "n_points", "uncertainty", "hausdorff", "chamfer")}
+        keys = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
+        self.hist = {k: [] for k in keys}
         self.mesh = None
         self.next_checkpoint = 0.0
         self.t0 = time.perf_counter()
         self.truth = shape.sample_surface(cfg.hausdorff_samples, key)
+        self.truth_normals = np.asarray(shape.normal_batch(jnp.asarray(self.truth)))
 
     # -- data ---------------------------------------------------------------------------------
     def add_points(self, X, y):
         X = jnp.asarray(np.asarray(X), self.state.dtype)
         y = jnp.asarray(np.asarray(y), self.state.dtype)
+        cfg = self.cfg
         for i in range(len(X)):
-            s = _add_jit(self.state, X[i], y[i])
+            if float(y[i]) == 0.0 and cfg.normals != "none":
+                s = _contact_jit(self.state, self.shape, X[i], cfg.normals, cfg.normal_magnitude)
+            else:
+                s = _add_jit(self.state, X[i], y[i])
             if int(s.status) == gpis.Status.OK:
                 self.state = s
             else:
@@ -340,13 +427,14 @@ class _Run:
             self.next_checkpoint = self._after(self.next_checkpoint)
         mesh = surface.extract_mesh(self.state, self.bounds, self.cfg.mesh_resolution)
         if mesh.is_empty:
-            U = H = C = math.nan
+            U = H = C = A = math.nan
         else:
             U = surface.surface_average(mesh.vertices, mesh.faces, mesh.variance)
             H = metrics.hausdorff(mesh, self.truth, n_samples=self.cfg.hausdorff_samples)
             C = metrics.chamfer(mesh, self.truth, n_samples=self.cfg.hausdorff_samples)
+            A = metrics.normal_error(self.state, self.truth, self.truth_normals)
         self.mesh = mesh
-        for k, v in zip(self.hist, (travel, int(self.state.n), U, H, C), strict=True):
+        for k, v in zip(self.hist, (travel, int(self.state.n), U, H, C, A), strict=True):
             self.hist[k].append(v)
         if self.progress:
             print(
@@ -386,10 +474,12 @@ class _Run:
             mesh=self.mesh,
             seconds=time.perf_counter() - self.t0,
             message=message,
+            normal_error=h["normal_error"],
         )
 
 
 _add_jit = jax.jit(gpis._add_impl)
+_contact_jit = jax.jit(_observe_contact, static_argnums=(1, 3, 4))
 
 
 def _slide_greedy(run: _Run, p, travel, until, prev):
@@ -409,6 +499,8 @@ def _slide_greedy(run: _Run, p, travel, until, prev):
         spacing=cfg.spacing,
         alpha=cfg.alpha,
         max_steps=max_steps,
+        normals=cfg.normals,
+        magnitude=cfg.normal_magnitude,
     )
     run.state = state
     run.log(np.asarray(buf[: int(count)]), True)
@@ -440,6 +532,8 @@ def _slide_path(run: _Run, p, travel, points, budget):
         shape=run.shape,
         spacing=cfg.spacing,
         max_steps=max_steps,
+        normals=cfg.normals,
+        magnitude=cfg.normal_magnitude,
     )
     run.state = state
     run.log(np.asarray(buf[: int(count)]), True)
