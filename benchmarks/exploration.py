@@ -103,9 +103,13 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-compare", action="store_true")
     ap.add_argument("--out", type=Path, default=HERE / "results" / "exploration.json")
+    ap.add_argument("--budget", type=float, default=None, help="travel per run (m)")
+    ap.add_argument("--seeds", type=int, default=None, help="number of seeds")
+    ap.add_argument("--shapes", default=None, help="comma-separated subset of box,bowl")
+    ap.add_argument("--skip-latency", action="store_true")
     args = ap.parse_args(argv)
     bench = Bench("exploration", quick=args.quick)
-    ns = (500,) if args.quick else (500, 2000, 5000)
+    ns = () if args.skip_latency else ((500,) if args.quick else (500, 2000, 5000))
     lat = latencies(bench, ns)
     print_table(
         lat,
@@ -133,9 +137,12 @@ def main(argv=None) -> int:
         )
     payload = {"latency": lat}
     if not args.skip_compare:
-        budget = 2.0 if args.quick else 8.0
-        seeds = (0, 1) if args.quick else (0, 1, 2, 3, 4)
+        budget = args.budget or (2.0 if args.quick else 8.0)
+        seeds = tuple(range(args.seeds or (2 if args.quick else 5)))
         objects = [("box", shapes.Box())] + ([] if args.quick else [("bowl", shapes.Bowl())])
+        if args.shapes:
+            pick = {"box": shapes.Box, "bowl": shapes.Bowl}
+            objects = [(k, pick[k]()) for k in args.shapes.split(",")]
         travels = [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t <= budget]
         payload["comparison"] = {}
         for tag, shape in objects:
