@@ -22,7 +22,7 @@ exact gravity compensation as a passive force), so the controller need not model
 
 Objects are static geoms of one body at ``shape.position`` / ``shape.rotation``: Box, Sphere,
 Ellipsoid and Cylinder as primitives; Torus as a ring of ``torus_segments`` capsules; Bowl as
-``bowl_rings`` latitude rings of thin boxes tiling the spherical-cap shell (86 pieces by default);
+``bowl_rings`` rings of thin boxes tiling the shell along its meridian (93 pieces by default);
 Mesh as a mesh geom, which MuJoCo and MJX collide as its convex hull (a warning is issued for a
 non-convex mesh).
 
@@ -308,43 +308,68 @@ def torus_capsules(major_radius: float, n: int) -> np.ndarray:
 
 
 def bowl_pieces(bowl: Any, rings: int = 5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Thin boxes tiling a Bowl's spherical-cap shell (body frame).
+    """Thin boxes tiling a Bowl's shell (body frame), for any wall profile.
 
-    A square pole piece plus ``rings`` latitude rings (staggered); piece j of ring k sits at polar
-    angle ``k dphi`` from the bottom, ``dphi = phi_rim / (rings + 0.5)``, with
-    ``round(2 pi sin(k dphi) / dphi)`` pieces per ring. Each box is ``thickness`` thick, tangent to
-    the mid-surface and moved inwards by half its sagitta, so its flat faces stay within
-    ``+-sagitta / 2`` of the curved faces; neighbours overlap slightly to close the seams.
+    A square pole piece plus ``rings`` rings of boxes (staggered) along the mid-surface meridian
+    (``bowl.meridian``). The rings are spaced in arc length with density ``sqrt(kappa)``,
+    ``kappa`` the larger principal curvature, so the flat boxes' sagitta is about even (uniform
+    for the spherical cap; ~2x narrower near the ellipse's vertical rim than at its bottom); the
+    pole piece takes half a ring's share. A ring of meridian length ``ds`` holds
+    ``round(pi / arctan(w / rho_max))`` pieces of half width ``w = ds sqrt(kappa_m / kappa_p) / 2``
+    at its widest radius ``rho_max`` (``kappa_m`` and ``kappa_p = n_rho / rho`` the meridian and
+    parallel curvatures: even sagitta both ways). Each box is ``thickness`` thick, tangent to the
+    mid-surface at the ring's arc midpoint and moved inwards by half its sagitta, so its flat
+    faces stay within about ``+-sagitta / 2`` of the curved faces; neighbours overlap slightly to
+    close the seams.
 
     Returns:
         (centres (k, 3), quaternions (k, 4), half sizes (k, 3)).
     """
-    R, tau = bowl.sphere_radius, bowl.thickness / 2
-    r = R - tau  # mid-surface radius
-    c0 = np.asarray(bowl.sphere_center, dtype=np.float64)
-    phi_rim = np.arctan2(bowl.diameter / 2, R - bowl.height)
-    dphi = phi_rim / (rings + 0.5)
-    overlap = 0.0005 + tau * dphi
+    tau = bowl.thickness / 2
+    pts, nrm, kap_m = bowl.meridian(np.linspace(0.0, 1.0, 4097))
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    rho = pts[:, 0]
+    kap_p = np.where(rho > 1e-12, nrm[:, 0] / np.where(rho > 1e-12, rho, 1.0), kap_m)
+    kap_p[0] = kap_m[0]  # the pole is an umbilic
+    dens = np.sqrt(np.maximum(kap_m, kap_p))
+    warp = np.r_[0.0, np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(arc))]
+    edges = np.interp(np.r_[0.0, np.arange(rings + 1) + 0.5] / (rings + 0.5), warp / warp[-1], arc)
+
+    def at(s: float) -> tuple[np.ndarray, ...]:
+        """Mid point, outward normal (rho, z) and both curvatures at arc length s."""
+        p = np.array([np.interp(s, arc, pts[:, i]) for i in range(2)])
+        n = np.array([np.interp(s, arc, nrm[:, i]) for i in range(2)])
+        return p, n / np.linalg.norm(n), np.interp(s, arc, kap_m), np.interp(s, arc, kap_p)
+
+    def turn(s0: float, s1: float) -> float:  # angle between the normals at two arc lengths
+        return float(np.arccos(np.clip(at(s0)[1] @ at(s1)[1], -1.0, 1.0)))
+
     pos, quat, size = [], [], []
 
-    def add(phi: float, theta: float, hx: float, hy: float) -> None:
-        ct, st, cp, sp = np.cos(theta), np.sin(theta), np.cos(phi), np.sin(phi)
-        normal = np.array([sp * ct, sp * st, -cp])  # outward, from the sphere centre
-        e_phi = np.array([cp * ct, cp * st, sp])  # meridian, towards the rim
+    def add(s: float, theta: float, hx: float, hy: float) -> None:
+        (r, z), (n_r, n_z), km, kp = at(s)
+        ct, st = np.cos(theta), np.sin(theta)
+        normal = np.array([n_r * ct, n_r * st, n_z])  # outward
+        e_s = np.array([-n_z * ct, -n_z * st, n_r])  # meridian, towards the rim
         e_theta = np.array([-st, ct, 0.0])
-        sag = (hx * hx + hy * hy) / (2 * r)
-        pos.append(c0 + (r - sag / 2) * normal)
-        quat.append(_frame_to_quat(e_phi, e_theta))
+        sag = (km * hx * hx + kp * hy * hy) / 2
+        pos.append(np.array([r * ct, r * st, z]) - sag / 2 * normal)
+        quat.append(_frame_to_quat(e_s, e_theta))
         size.append([hx, hy, tau])
 
-    h = r * dphi / 2 + overlap
+    h = edges[1] + 0.0005 + 2 * tau * turn(0.0, edges[1])
     add(0.0, 0.0, h, h)
     for k in range(1, rings + 1):
-        phi = k * dphi
-        n = max(3, int(round(2 * np.pi * np.sin(phi) / dphi)))
-        hy = r * np.sin(min(phi + dphi / 2, np.pi / 2)) * np.tan(np.pi / n) + overlap
+        s0, s1 = edges[k], edges[k + 1]
+        overlap = 0.0005 + tau * turn(s0, s1)
+        _, _, km, kp = at(0.5 * (s0 + s1))
+        half_width = (s1 - s0) / 2 * np.sqrt(km / kp)  # even sagitta along both directions
+        inside = rho[(arc >= s0) & (arc <= s1)]
+        rho_max = float(np.max(np.r_[at(s0)[0][0], at(s1)[0][0], inside]))  # widest edge
+        n = max(3, int(round(np.pi / np.arctan(half_width / rho_max))))
+        hy = rho_max * np.tan(np.pi / n) + overlap
         for j in range(n):
-            add(phi, 2 * np.pi * (j + 0.5 * (k % 2)) / n, r * dphi / 2 + overlap, hy)
+            add(0.5 * (s0 + s1), 2 * np.pi * (j + 0.5 * (k % 2)) / n, (s1 - s0) / 2 + overlap, hy)
     return np.array(pos), np.array(quat), np.array(size)
 
 
@@ -574,7 +599,8 @@ def make_scene(
         arm_home_height: home clearance of the ball's lowest point above the object top [m].
         arm_stick: flange-to-ball-centre distance [m].
         torus_segments: capsules in a Torus.
-        bowl_rings: latitude rings of boxes in a Bowl (5: 86 pieces, 6: 120).
+        bowl_rings: rings of boxes along a Bowl's meridian (5: 93 pieces, 6: 129 for the
+            default bowl).
         friction: sliding friction coefficient (low, for sliding).
         solref: contact (timeconst, dampratio); timeconst >= 2 timestep for stability.
         solimp: contact impedance (dmin, dmax, width).
