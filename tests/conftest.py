@@ -3,7 +3,14 @@
 Functions under test must preserve the dtype of their inputs; float32 tests pass float32 arrays.
 """
 
-import jax
+import os
+
+# One OpenBLAS thread: the BLAS/LAPACK calls of numpy, scipy and XLA:CPU oversubscribe the two
+# cores otherwise (Cholesky factorisations measured 10-60x slower under load). Set before numpy
+# is imported; an explicit setting in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

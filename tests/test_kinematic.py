@@ -136,3 +136,24 @@ def test_normal_observations_in_the_simulator():
     assert np.isfinite(with_n.normal_error).all() and len(with_n.normal_error) == len(with_n.travel)
     with pytest.raises(ValueError, match="normals"):
         K.ExploreConfig(normals="magic")
+
+
+@pytest.mark.parametrize("strategy", ["greedy", "greedy_global", "global"])
+def test_a_probe_that_cannot_move_stalls_instead_of_spinning(monkeypatch, strategy):
+    """Regression: greedy normal finding on the bowl's lip once looped forever (no travel, the
+    global re-plan leading nowhere). Every slide is made to go nowhere here."""
+    calls = {"n": 0}
+
+    def nowhere_greedy(run, p, travel, until, prev):
+        calls["n"] += 1
+        assert calls["n"] < 50, "explore keeps retrying a probe that cannot move"
+        return np.asarray(p), float(travel), np.asarray(prev)
+
+    def nowhere_path(run, p, travel, points, budget):
+        return np.asarray(p), float(travel)
+
+    monkeypatch.setattr(K, "_slide_greedy", nowhere_greedy)
+    monkeypatch.setattr(K, "_slide_path", nowhere_path)
+    res = K.explore(shapes.Sphere(radius=0.15), strategy, budget=0.5, key=0, **FAST)
+    assert res.status == "stalled"
+    assert res.travel[-1] == 0.0 and np.isfinite(res.uncertainty).all()

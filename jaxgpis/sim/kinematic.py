@@ -123,7 +123,10 @@ class ExploreResult:
 
     Attributes:
         strategy: the strategy name.
-        status: ``"ok"``, ``"threshold"`` (stopped by ``u_threshold``) or ``"no_contact"``.
+        status: ``"ok"``, ``"threshold"`` (stopped by ``u_threshold``), ``"stalled"`` (the
+            strategy cannot move the probe any more, e.g. greedy at the maximum of a
+            normal-finding acquisition, where the global re-plan has nowhere better to go) or
+            ``"no_contact"``.
         travel: ``(K,)`` travel (m) at the checkpoints (0 = first contact).
         n_points: ``(K,)`` data points in the model.
         uncertainty: ``(K,)`` uncertainty measure (eq. 8).
@@ -540,10 +543,15 @@ def _slide_path(run: _Run, p, travel, points, budget):
     return np.asarray(p), float(travel)
 
 
+_MAX_IDLE_ROUNDS = 3  # outer rounds without travel before a run gives up ("stalled")
+
+
 def _explore_greedy(run: _Run, p, retarget: bool):
     cfg, travel = run.cfg, 0.0
     prev = np.zeros(3)
+    idle = 0
     while travel < run.budget - 1e-9:
+        start = travel
         until = min(run.next_checkpoint, run.budget)
         if retarget:
             until = min(until, travel + cfg.checkpoint)
@@ -553,37 +561,49 @@ def _explore_greedy(run: _Run, p, retarget: bool):
         if run.record(travel):
             return "threshold"
         if retarget or stuck:
+            # a local maximum of the acquisition (or a weak gradient): re-target globally to the
+            # mesh vertex of largest acquisition
             mesh = run.plan_mesh()
-            if mesh.is_empty:
-                continue
-            v_here = float(gpis.variance(run.state, jnp.asarray(p, run.state.dtype)))
-            if stuck or v_here < cfg.retarget_ratio * float(mesh.variance.max()):
-                plan = global_path(run.state, p, mesh, variance)
-                p, travel = _slide_path(run, p, travel, plan.points, run.budget)
-                prev = np.zeros(3)
-                if run.record(travel):
-                    return "threshold"
+            if not mesh.is_empty:
+                v_here = float(gpis.variance(run.state, jnp.asarray(p, run.state.dtype)))
+                if stuck or v_here < cfg.retarget_ratio * float(mesh.variance.max()):
+                    plan = global_path(run.state, p, mesh, run.acquisition)
+                    p, travel = _slide_path(run, p, travel, plan.points, run.budget)
+                    prev = np.zeros(3)
+                    if run.record(travel):
+                        return "threshold"
+        idle = idle + 1 if travel <= start + 1e-6 else 0
+        if idle >= _MAX_IDLE_ROUNDS:
+            # neither the greedy step nor a global re-plan moves the probe (e.g. it sits at the
+            # maximum of a normal-finding acquisition): stop instead of spinning
+            run.record(travel, force=True)
+            return "stalled"
     return "ok"
 
 
 def _explore_global(run: _Run, p):
     cfg, travel = run.cfg, 0.0
+    idle = 0
     while travel < run.budget - 1e-9:
-        mesh = run.plan_mesh()
-        if mesh.is_empty:
-            return "ok"
-        plan = global_path(run.state, p, mesh, run.acquisition)
-        pts = truncate_path(plan.points, cfg.t_star, cfg.min_horizon)
-        if len(pts) < 2 and plan.length < cfg.spacing:
-            pts = plan.points
         before = travel
-        p, travel = _slide_path(run, p, travel, pts, min(run.budget, run.next_checkpoint))
-        if travel <= before + 1e-6:  # the plan led nowhere: take a greedy stretch instead
+        mesh = run.plan_mesh()
+        if not mesh.is_empty:
+            plan = global_path(run.state, p, mesh, run.acquisition)
+            pts = truncate_path(plan.points, cfg.t_star, cfg.min_horizon)
+            if len(pts) < 2 and plan.length < cfg.spacing:
+                pts = plan.points
+            p, travel = _slide_path(run, p, travel, pts, min(run.budget, run.next_checkpoint))
+        if travel <= before + 1e-6:
+            # no mesh on the planning grid yet, or the plan led nowhere: a greedy stretch
             p, travel, _ = _slide_greedy(
                 run, p, travel, min(travel + cfg.min_horizon, run.budget), np.zeros(3)
             )
         if run.record(travel):
             return "threshold"
+        idle = idle + 1 if travel <= before + 1e-6 else 0
+        if idle >= _MAX_IDLE_ROUNDS:
+            run.record(travel, force=True)
+            return "stalled"
     return "ok"
 
 
