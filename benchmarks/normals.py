@@ -93,12 +93,12 @@ def latency(bench: Bench, sizes, repeats: int) -> list[dict]:
     return rows
 
 
-def exploration(bench: Bench, shapes: dict, strategies, budget: float) -> list[dict]:
+def exploration(bench: Bench, shapes: dict, strategies, budget: float, modes=MODES) -> list[dict]:
     runs = []
     checkpoints = tuple(t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t < budget) + (budget,)
     for sname, shape in shapes.items():
         for strategy in strategies:
-            for mode in MODES:
+            for mode in modes:
                 bench.check_load(f"{sname} {strategy} {mode}")
                 r = explore(
                     shape,
@@ -139,6 +139,8 @@ def main(argv=None) -> None:
     ap.add_argument("--no-latency", action="store_true")
     ap.add_argument("--no-explore", action="store_true")
     ap.add_argument("--shapes", default=None, help="comma-separated subset of box,bowl")
+    ap.add_argument("--strategies", default=None, help="comma-separated, e.g. greedy,global")
+    ap.add_argument("--modes", default=None, help="comma-separated subset of none,tangent,gradient")
     ap.add_argument("--out", default=str(RESULTS / "normals.json"))
     args = ap.parse_args(argv)
     budget = args.budget or (2.0 if args.quick else 4.0)
@@ -168,7 +170,10 @@ def main(argv=None) -> None:
         if args.shapes:
             shapes = {k: {"box": Box, "bowl": Bowl}[k]() for k in args.shapes.split(",")}
         strategies = ("greedy",) if args.quick else ("greedy", "global")
-        runs = exploration(bench, shapes, strategies, budget)
+        if args.strategies:
+            strategies = tuple(args.strategies.split(","))
+        modes = tuple(args.modes.split(",")) if args.modes else MODES
+        runs = exploration(bench, shapes, strategies, budget, modes)
         table = []
         for r in runs:
             for i, t in enumerate(r["travel"]):
