@@ -10,7 +10,7 @@ used names are re-exported here::
     U = gp.uncertainty_measure(state, mesh)        # eq. 8
 """
 
-from jaxgpis import kernels
+from jaxgpis import kernels, sharding
 from jaxgpis.gpis import (
     GPISError,
     GPISParams,
@@ -88,6 +88,7 @@ __all__ = [
     "predict",
     "remove",
     "resize",
+    "sharding",
     "surface_average",
     "uncertainty_measure",
     "valid_data",

@@ -481,6 +481,10 @@ class _Run:
         )
 
 
+#: public name of the jitted greedy sliding segment (pure; vmappable over start points, see
+#: docs/sweeps.md)
+greedy_segment = _greedy_segment
+
 _add_jit = jax.jit(gpis._add_impl)
 _contact_jit = jax.jit(_observe_contact, static_argnums=(1, 3, 4))
 
