@@ -1,87 +1,193 @@
 """Throughput of physics exploration runs: batched MJX (jaxgpis.sim.rollout.batch_rollout) vs the
 same runs one after another on C MuJoCo with the same controller (jaxgpis.sim.rollout_c).
 
-Reports simulated seconds per wall second and exploration runs per minute for batch sizes
-1, 8, 32, 128 (``--quick``: 1, 8, 32 and shorter runs), compile time separately, and for the C
-loop the share of wall time spent in ``mj_step`` (the rest is the jitted controller calls from
-Python). Writes ``benchmarks/results/rollout_throughput.json``.
+Two scenes: the probe on a 0.2 m box (paper sec. VII-A) and the 7-joint arm on the salad bowl
+(upside down, restricted above 2 cm below its top by eq. 32; sec. VII-B). For each it reports
+simulated seconds per wall second and exploration runs per minute for MJX batch sizes 1, 8, 32,
+128 (``--quick``: 1, 8, 32 and shorter runs) beside the C loop, compile time separately, and
+where the time goes: for the C loop the share of ``mj_step``, of the jitted controller calls
+(timed alone, same call counts) and the Python glue; for MJX the cost per env-step at each batch
+size and of ``mjx.step`` alone. Writes ``benchmarks/results/rollout_throughput.json`` with the
+machine's load averages (other jobs may share the 2 cores).
 
-    python benchmarks/rollout_throughput.py [--quick] [--x64]
+    python benchmarks/rollout_throughput.py [--quick] [--x64] [--robot probe|arm|both]
 """
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import time
-from pathlib import Path
+import os
 
-import jax
-from _common import Bench, compile_seconds, print_table, write_json  # noqa: F401
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import jax  # noqa: E402
+from _common import Bench, compile_seconds, print_table  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--x64", action="store_true")
-    args = ap.parse_args()
-    if args.x64:
-        jax.config.update("jax_enable_x64", True)
+def _scene_and_config(robot: str, duration: float):
+    import numpy as np
+
+    from jaxgpis.shapes import Bowl, Box
+    from jaxgpis.sim.arm import arm_config
+    from jaxgpis.sim.rollout import RolloutConfig
+    from jaxgpis.sim.scenes import make_scene
+
+    if robot == "probe":
+        scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
+        return scene, RolloutConfig(duration=duration), "probe on a 0.2 m box"
+    dome = Bowl(rotation=np.diag([1.0, -1.0, -1.0]))
+    scene = make_scene(dome, "arm", arm_home_height=0.03)
+    top = float(scene.shape.bounds()[1][2])
+    cfg = arm_config(scene, z_limit=top - 0.02, duration=duration)
+    return scene, cfg, "arm on the bowl (upside down), z_limit = top - 2 cm"
+
+
+def _configs(base, b: int):
+    return [
+        dataclasses.replace(base, alpha=0.03 + 0.02 * (i % 3) / 2, start_jitter=0.003)
+        for i in range(b)
+    ]
+
+
+def _c_breakdown(scene, cfg, n_steps: int) -> dict[str, float]:
+    """Wall time of the C loop's parts for one run: ``mj_step`` alone (constant control) and the
+    jitted controller pieces alone, called as often as in a run with the same arguments."""
+    import jax.numpy as jnp
     import mujoco
     import numpy as np
 
-    from jaxgpis.shapes import Box
-    from jaxgpis.sim.rollout import RolloutConfig, rollout_fn, stack_configs
+    from jaxgpis.control import limit_force_init
+    from jaxgpis.sim import _rollout_core as core
+    from jaxgpis.sim import rollout_c as rc
+
+    m, d = scene.mj_model, scene.make_mj_data()
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        mujoco.mj_step(m, d)
+    step_s = time.perf_counter() - t0
+    dtype = jnp.result_type(float)
+    h = float(m.opt.timestep)
+    c = dataclasses.replace(cfg.as_arrays(dtype), duration=0.0, capacity=None)
+    robot = core.robot_of(scene)
+    init_j, slow_j, ik_j, pd_j, _ = rc._jitted(robot, cfg.gp_capacity(h))
+    slow, _ = init_j(c, jax.random.key(0))
+    d = scene.make_mj_data()
+    q, qd = d.qpos[scene.qpos_adr].copy(), d.qvel[scene.dof_adr].copy()
+    lf, f = limit_force_init(dtype), np.zeros(3)
+    qs, qds, n = ik_j(slow, c, q)
+    u, lf = pd_j(q, qd, qs, qds, n, lf, f, c, h)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        u, lf = pd_j(q, qd, qs, qds, n, lf, f, c, h)
+        np.asarray(u)
+    pd_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(n_steps // core.IK_EVERY):
+        qs, qds, n = ik_j(slow, c, q)
+        np.asarray(qs)
+    ik_s = time.perf_counter() - t0
+    x = np.asarray(robot.pos(jnp.asarray(q)))
+    slow_j(slow, c, x, f, np.zeros(3), scene.tip_radius)
+    t0 = time.perf_counter()
+    for _ in range(n_steps // (core.IK_EVERY * core.SLOW_EVERY)):
+        s2, sensed = slow_j(slow, c, x, f, np.zeros(3), scene.tip_radius)
+        bool(sensed)
+    slow_s = time.perf_counter() - t0
+    return dict(
+        mj_step_s=step_s,
+        pd_calls_s=pd_s,
+        ik_calls_s=ik_s,
+        slow_calls_s=slow_s,
+        pd_call_us=1e6 * pd_s / n_steps,
+    )
+
+
+def _mjx_step_only(scene, batch: int, n_steps: int) -> dict[str, float]:
+    """``mjx.step`` alone in a ``lax.scan`` (constant control), same compiler options."""
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from jaxgpis.sim.rollout import compiler_options
+
+    m, d0 = scene.mjx_model, scene.make_mjx_data()
+    d0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch,) + a.shape), d0)
+
+    def run(d):
+        d = jax.lax.scan(lambda d, _: (mjx.step(m, d), None), d, None, length=n_steps)[0]
+        return jnp.sum(d.qpos) + jnp.sum(d.qvel)  # depends on every step (no dead code)
+
+    f = jax.jit(jax.vmap(run), compiler_options=compiler_options(scene, True))
+    lower_s, comp_s, compiled = compile_seconds(f, d0)
+    jax.block_until_ready(compiled(d0))
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(d0))
+    wall = time.perf_counter() - t0
+    return dict(batch=batch, compile_s=lower_s + comp_s, env_steps_per_s=batch * n_steps / wall)
+
+
+def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
+    import numpy as np
+
+    from jaxgpis.sim.rollout import rollout_fn, stack_configs
     from jaxgpis.sim.rollout_c import rollout_c
-    from jaxgpis.sim.scenes import make_scene
 
     duration = 2.0 if args.quick else 4.0
     batches = (1, 8, 32) if args.quick else (1, 8, 32, 128)
     n_c = 3 if args.quick else 6
-    bench = Bench("rollout_throughput", quick=args.quick, x64=args.x64, duration=duration,
-                  batches=batches, c_runs=n_c)
-    scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
-    base = RolloutConfig(duration=duration)
-
-    def configs(b):
-        return [dataclasses.replace(base, alpha=0.03 + 0.02 * (i % 3) / 2, start_jitter=0.003)
-                for i in range(b)]
-
-    rows, results = [], {"mjx": [], "c": None}
-    # --- C MuJoCo, sequential ---------------------------------------------------------------
-    bench.progress("C MuJoCo: warm-up (jit of the controller pieces)")
-    t0 = time.perf_counter()
-    rollout_c(scene, configs(1)[0], jax.random.key(0))
-    c_compile = time.perf_counter() - t0
+    scene, base, title = _scene_and_config(robot, duration)
+    n_steps = int(round(duration / scene.mj_model.opt.timestep))
+    rows, res = [], {"scene": title, "duration": duration, "mjx": [], "c": None}
+    # --- C MuJoCo, sequential (timed before and after the MJX runs: the load varies) ----------
+    bench.progress(f"{robot}: C MuJoCo warm-up (jit of the controller pieces)")
     keys = jax.random.split(jax.random.key(1), n_c)
     t0 = time.perf_counter()
-    for i, c in enumerate(configs(n_c)):
-        rollout_c(scene, c, keys[i])
-    c_wall = (time.perf_counter() - t0) / n_c
-    # pure physics share: the same number of mj_step calls with a constant control
-    m, d = scene.mj_model, scene.make_mj_data()
-    n_steps = int(round(duration / m.opt.timestep))
-    t0 = time.perf_counter()
-    for _ in range(n_steps):
-        mujoco.mj_step(m, d)
-    step_wall = time.perf_counter() - t0
+    rollout_c(scene, _configs(base, 1)[0], jax.random.key(0))
+    c_warm = time.perf_counter() - t0
+
+    def time_c() -> tuple[float, int, float]:
+        load = bench.check_load(f"{robot} C")[0]
+        t0 = time.perf_counter()
+        runs = [rollout_c(scene, c, keys[i]) for i, c in enumerate(_configs(base, n_c))]
+        return (time.perf_counter() - t0) / n_c, sum(int(r.status) == 0 for r in runs), load
+
+    c_before, c_ok, load_before = time_c()
+    c_wall = c_before
+    br = _c_breakdown(scene, base, n_steps)
+    parts = br["mj_step_s"] + br["pd_calls_s"] + br["ik_calls_s"] + br["slow_calls_s"]
     c_sps = duration / c_wall
-    results["c"] = dict(wall_per_run=c_wall, sim_s_per_s=c_sps, runs_per_min=60 / c_wall,
-                        warmup_s=c_compile, mj_step_share=step_wall / c_wall,
-                        mj_step_only_sim_s_per_s=duration / step_wall)
-    rows.append(dict(backend="C MuJoCo seq", batch=1, compile_s=c_compile, wall_s=c_wall,
-                     sim_s_per_s=c_sps, runs_per_min=60 / c_wall, vs_C="1.00x"))
-    bench.progress(f"C: {c_wall:.3f} s/run, mj_step share {step_wall / c_wall:.1%}")
-    # --- MJX batched -------------------------------------------------------------------------
+    res["c"] = dict(
+        wall_per_run_before=c_before,
+        load1_before=load_before,
+        warmup_s=c_warm,
+        n_ok=c_ok,
+        share_mj_step=br["mj_step_s"] / c_wall,
+        share_pd_calls=br["pd_calls_s"] / c_wall,
+        share_ik_calls=br["ik_calls_s"] / c_wall,
+        share_slow_calls=br["slow_calls_s"] / c_wall,
+        share_python_glue=max(0.0, 1 - parts / c_wall),
+        pd_call_us=br["pd_call_us"],
+        mj_step_only_sim_s_per_s=duration / br["mj_step_s"],
+    )
+    bench.progress(
+        f"{robot} C: {c_wall:.3f} s/run; mj_step {br['mj_step_s'] / c_wall:.1%}, jitted pd "
+        f"{br['pd_calls_s'] / c_wall:.1%} ({br['pd_call_us']:.0f} us/call), ik "
+        f"{br['ik_calls_s'] / c_wall:.1%}, 5 Hz {br['slow_calls_s'] / c_wall:.1%}"
+    )
+    # --- MJX batched ---------------------------------------------------------------------------
+    f, d0 = rollout_fn(scene, base, batched=True)
+    dtype = d0.qpos.dtype
     for b in batches:
-        cfg = stack_configs(configs(b))
-        f, d0 = rollout_fn(scene, base, batched=True)
-        dtype = d0.qpos.dtype
+        cfg = stack_configs(_configs(base, b))
         cfg = jax.tree.map(
             lambda a, dt=dtype: jax.numpy.asarray(a, "int32" if a.dtype.kind == "i" else dt), cfg
         )
         ks = jax.random.split(jax.random.key(2), b)
-        bench.progress(f"MJX batch {b}: compiling")
+        bench.progress(f"{robot} MJX batch {b}: compiling")
+        load = bench.check_load(f"{robot} batch {b}")[0]
         lower_s, comp_s, compiled = compile_seconds(f, scene.mjx_model, d0, cfg, ks)
         jax.block_until_ready(compiled(scene.mjx_model, d0, cfg, ks))  # warm-up
         reps = 1 if (args.quick or b >= 128) else 2
@@ -93,19 +199,116 @@ def main() -> None:
         wall = float(np.median(ts))
         sps = b * duration / wall
         st = np.asarray(out.status)
-        results["mjx"].append(dict(batch=b, lower_s=lower_s, compile_s=comp_s, wall_s=wall,
-                                   sim_s_per_s=sps, runs_per_min=60 * b / wall,
-                                   env_steps_per_s=b * n_steps / wall, speedup_vs_c=sps / c_sps,
-                                   n_ok=int((st == 0).sum())))
-        rows.append(dict(backend="MJX vmap", batch=b, compile_s=lower_s + comp_s, wall_s=wall,
-                         sim_s_per_s=sps, runs_per_min=60 * b / wall, vs_C=f"{sps / c_sps:.2f}x"))
-        bench.progress(f"MJX batch {b}: {wall:.2f} s, {sps:.1f} sim-s/s, {sps / c_sps:.2f}x C")
-        bench.check_load(f"batch {b}")
-    print_table(rows, ["backend", "batch", "compile_s", "wall_s", "sim_s_per_s", "runs_per_min",
-                       "vs_C"], title=f"rollout throughput ({duration:g} s runs, probe on box)")
+        res["mjx"].append(
+            dict(
+                batch=b,
+                lower_s=lower_s,
+                compile_s=comp_s,
+                wall_s=wall,
+                sim_s_per_s=sps,
+                runs_per_min=60 * b / wall,
+                env_steps_per_s=b * n_steps / wall,
+                us_per_env_step=1e6 * wall / (b * n_steps),
+                n_ok=int((st == 0).sum()),
+                load1=load,
+            )
+        )
+        bench.progress(
+            f"{robot} MJX batch {b}: {wall:.2f} s, {sps:.1f} sim-s/s (C before: "
+            f"{c_sps:.2f}), {int((st == 0).sum())}/{b} ok"
+        )
+    c_after, c_ok2, load_after = time_c()
+    c_wall = 0.5 * (c_before + c_after)
+    c_sps = duration / c_wall
+    res["c"].update(
+        wall_per_run_after=c_after,
+        load1_after=load_after,
+        wall_per_run=c_wall,
+        sim_s_per_s=c_sps,
+        runs_per_min=60 / c_wall,
+        env_steps_per_s=n_steps / c_wall,
+        n_ok=min(c_ok, c_ok2),
+    )
+    bench.progress(
+        f"{robot} C again: {c_after:.3f} s/run (before {c_before:.3f}); ratios use the mean"
+    )
+    rows.append(
+        dict(
+            robot=robot,
+            backend="C MuJoCo seq",
+            batch=1,
+            compile_s=c_warm,
+            wall_s=c_wall,
+            sim_s_per_s=c_sps,
+            runs_per_min=60 / c_wall,
+            vs_C="1.00x",
+            load1=f"{load_before:.1f}/{load_after:.1f}",
+        )
+    )
+    for r in res["mjx"]:
+        r["speedup_vs_c"] = r["sim_s_per_s"] / c_sps
+        rows.append(
+            dict(
+                robot=robot,
+                backend="MJX vmap",
+                batch=r["batch"],
+                compile_s=r["lower_s"] + r["compile_s"],
+                wall_s=r["wall_s"],
+                sim_s_per_s=r["sim_s_per_s"],
+                runs_per_min=r["runs_per_min"],
+                vs_C=f"{r['speedup_vs_c']:.2f}x",
+                load1=f"{r['load1']:.1f}",
+            )
+        )
+    # --- MJX physics alone (where the batched time goes) ---------------------------------------
+    res["mjx_step_only"] = []
+    for b in (1, 32):
+        r = _mjx_step_only(scene, b, 500)
+        res["mjx_step_only"].append(r)
+        bench.progress(f"{robot} mjx.step alone, batch {b}: {r['env_steps_per_s']:.0f} env-steps/s")
+    return rows, res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--x64", action="store_true")
+    ap.add_argument("--robot", choices=("probe", "arm", "both"), default="both")
+    args = ap.parse_args()
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    robots = ("probe", "arm") if args.robot == "both" else (args.robot,)
+    bench = Bench(
+        "rollout_throughput",
+        quick=args.quick,
+        x64=args.x64,
+        robots=robots,
+        batches=(1, 8, 32) if args.quick else (1, 8, 32, 128),
+        c_runs=3 if args.quick else 6,
+        duration=2.0 if args.quick else 4.0,
+    )
+    rows, results = [], {}
+    for robot in robots:
+        r, res = bench_robot(robot, args, bench)
+        rows += r
+        results[robot] = res
+    print_table(
+        rows,
+        [
+            "robot",
+            "backend",
+            "batch",
+            "compile_s",
+            "wall_s",
+            "sim_s_per_s",
+            "runs_per_min",
+            "vs_C",
+            "load1",
+        ],
+        title=f"rollout throughput ({bench.config['duration']:g} s runs)",
+    )
     out = Path(__file__).parent / "results" / "rollout_throughput.json"
     bench.finish(results, out)
-    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

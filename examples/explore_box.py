@@ -1,6 +1,6 @@
 """Explore the paper's box with the greedy strategy and our greedy_global, and print the histories.
 
-    python examples/explore_box.py
+python examples/explore_box.py
 """
 
 import jax

@@ -1,6 +1,6 @@
 """Fit a GPIS to touches on a sphere, add points incrementally, mesh it and measure eq. 8.
 
-    python examples/quickstart.py
+python examples/quickstart.py
 """
 
 import jax

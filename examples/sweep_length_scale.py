@@ -1,6 +1,6 @@
 """A parameter sweep is one vmapped call: GPIS fits over length scales, scored on held-out points.
 
-    python examples/sweep_length_scale.py
+python examples/sweep_length_scale.py
 """
 
 import jax

@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxgpis import gpis
 from jaxgpis.gpis import GPISState
@@ -36,19 +37,16 @@ def normal_finding(n_desired) -> Acquisition:
     Returns:
         ``a(state, x)``. It reaches 1 where the estimated normal equals ``n_d / ||n_d||``.
     """
-    n_d = jnp.asarray(n_desired)
-    if (
-        n_d.shape != (3,)
-        or not bool(jnp.all(jnp.isfinite(n_d)))
-        or float(jnp.linalg.norm(n_d)) == 0
-    ):
+    # a host vector, validated with numpy so that building the acquisition inside jit works
+    n_np = np.asarray(n_desired, dtype=np.float64)
+    if n_np.shape != (3,) or not np.all(np.isfinite(n_np)) or np.linalg.norm(n_np) == 0:
         raise ValueError(
             f"normal_finding: n_desired must be a finite non-zero (3,) vector, got {n_desired!r}"
         )
+    n_unit = n_np / np.linalg.norm(n_np)
 
     def acquisition(state: GPISState, x: jax.Array) -> jax.Array:
-        nd = n_d.astype(state.dtype)
-        return jnp.dot(nd, gpis.normal(state, x)) / jnp.linalg.norm(nd)
+        return jnp.dot(jnp.asarray(n_unit, state.dtype), gpis.normal(state, x))
 
     return acquisition
 

@@ -60,7 +60,7 @@ def test_push_off_recovers_contact(scene, cfg):
     lost = np.flatnonzero(~after)
     assert len(lost) > 0 and lost[0] <= 2  # the kick takes the probe off the surface
     assert r.tip[kick_tick + 3, 0] > 0.115  # ... by more than 5 mm
-    back = np.flatnonzero(after[lost[0]:])
+    back = np.flatnonzero(after[lost[0] :])
     assert len(back) > 0
     t_back = (lost[0] + back[0]) * 0.01
     assert t_back < 0.4  # contact re-established within 0.4 s by the normal-velocity task
@@ -73,3 +73,21 @@ def test_metrics_at_checkpoints(scene, cfg, run):
     assert 1 <= ok.sum() <= 3
     assert np.isfinite(r.hausdorff[ok]).all() and (r.hausdorff[ok] > 0).all()
     assert np.isnan(r.uncertainty[: int(np.flatnonzero(run.sensed)[0])]).all()
+
+
+def test_rollout_rejects_unknown_robots(cfg):
+    from types import SimpleNamespace
+
+    from jaxgpis.sim.rollout import compiler_options
+
+    fake = SimpleNamespace(robot="gripper")
+    with pytest.raises(ValueError, match="'probe' and 'arm'"):
+        rollout(fake, cfg, jax.random.key(0))
+    with pytest.raises(ValueError, match="'probe' and 'arm'"):
+        rollout_c(fake, cfg, jax.random.key(0))
+    # the arm's programs get XLA:CPU's legacy fusion emitters; the probe keeps the defaults
+    assert compiler_options(SimpleNamespace(robot="probe")) is None
+    if jax.default_backend() == "cpu":
+        assert compiler_options(SimpleNamespace(robot="arm")) == {
+            "xla_cpu_use_fusion_emitters": False
+        }

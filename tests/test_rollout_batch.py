@@ -71,3 +71,17 @@ def test_nan_run_is_isolated_and_away_gives_no_contact(batch):
     assert not res.sensed[7].any()
 
 
+def test_stack_configs_checks_static_fields(cfg):
+    two = stack_configs([cfg, dataclasses.replace(cfg, z_limit=0.1, alpha=0.02)])
+    assert two.z_limit.shape == (2,) and two.z_limit.dtype == np.float64
+    np.testing.assert_array_equal(two.z_limit, [-np.inf, 0.1])
+    assert two.controller.kp_joint.shape == (2, 6) and two.kick_tick.dtype == np.int32
+    for other in (
+        dataclasses.replace(cfg, acquisition="normal"),
+        dataclasses.replace(cfg, duration=3.0),
+        dataclasses.replace(cfg, height_c=10.0),
+    ):
+        with pytest.raises(ValueError, match="static fields differ"):
+            stack_configs([cfg, other])
+    with pytest.raises(ValueError, match="acquisition"):
+        dataclasses.replace(cfg, acquisition="curvature")

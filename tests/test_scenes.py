@@ -15,7 +15,8 @@ from jaxgpis import shapes as S  # noqa: E402
 from jaxgpis.sim import scenes  # noqa: E402
 
 BOX = S.Box(size=(0.5, 0.5, 0.25), position=(0.0, 0.0, 0.125))
-BOWL_TOL = 2.5e-3  # pieces vs the Bowl SDF surface: measured max 1.7 mm (piece corners, 5 rings, elliptic bowl)
+# pieces vs the Bowl SDF surface: measured max 1.7 mm (piece corners, 5 rings, elliptic bowl)
+BOWL_TOL = 2.5e-3
 TORUS_TOL = 1.0e-3  # 24 capsules: measured 0.64 mm (bound R (1 - cos(pi / n)) / 2 = 0.65 mm)
 
 

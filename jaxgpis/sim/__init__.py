@@ -5,8 +5,15 @@ The scene builders are imported lazily so that ``import jaxgpis.sim`` works with
 """
 
 _SCENE_NAMES = (
-    "DEEP_CHAIN_COMPILER_OPTIONS", "Scene", "bowl_pieces", "contact_force", "contact_force_mj",
-    "contact_force_mjx", "make_scene", "tip_position", "torus_capsules",
+    "DEEP_CHAIN_COMPILER_OPTIONS",
+    "Scene",
+    "bowl_pieces",
+    "contact_force",
+    "contact_force_mj",
+    "contact_force_mjx",
+    "make_scene",
+    "tip_position",
+    "torus_capsules",
 )
 
 

@@ -11,6 +11,14 @@ task drives the probe along ``start_direction`` at ``v_approach``; exploration t
 first recorded contact. A run whose state becomes non-finite is frozen and flagged ``diverged``;
 one that never touches anything reports ``no_contact``.
 
+Robots: the probe (``make_scene(shape)``) and the 7-joint arm (``make_scene(shape, "arm")``, the
+paper's robot experiment: joint-limit and tool-down tasks, see :mod:`jaxgpis.sim.arm`; configure
+it with :func:`jaxgpis.sim.arm.arm_config`). On CPU the arm's program is compiled with
+:data:`ARM_CPU_COMPILER_OPTIONS` (XLA:CPU's legacy fusion emitters): with the default (new MLIR)
+emitters, ``mjx.step`` of the 8-deep kinematic tree inside a loop nested in another loop runs
+~100x slower (21 env-steps/s instead of ~6,600 for one run; turning fusion off altogether, the
+earlier workaround, gives ~270).
+
 Example::
 
     scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0, 0))
@@ -32,6 +40,7 @@ import numpy as np
 
 from jaxgpis import gpis
 from jaxgpis.control import limit_force_init
+from jaxgpis.sim import scenes as _scenes
 from jaxgpis.sim._rollout_core import (
     DIVERGED,
     IK_EVERY,
@@ -44,11 +53,13 @@ from jaxgpis.sim._rollout_core import (
     ik_refs,
     pd,
     probe_controller_params,
+    robot_of,
     slow_init,
     slow_tick,
 )
 
 __all__ = [
+    "ARM_CPU_COMPILER_OPTIONS",
     "RolloutConfig",
     "RolloutResult",
     "STATUS_NAMES",
@@ -57,6 +68,8 @@ __all__ = [
     "rollout",
     "stack_configs",
     "add_metrics",
+    "compiler_options",
+    "rollout_fn",
 ]
 
 
@@ -82,6 +95,10 @@ class RolloutResult(NamedTuple):
         tip: (T100, 3) tip centre at the end of each 100 Hz tick.
         force: (T100,) tip force norm at the end of each 100 Hz tick [N].
         in_contact: (T100,) bool, force > threshold.
+        q: (T100, n) joint positions at the end of each 100 Hz tick.
+        query: (T5, 3) estimated surface point below the tip where the strategy's step was
+            computed at that tick.
+        target: (T5, 3) the strategy's target point, ``query`` plus the greedy step (eq. 28).
         gp: the final GPIS state (data in recording order: ``gp.X[:n]``, ``gp.y[:n]``).
     """
 
@@ -100,6 +117,9 @@ class RolloutResult(NamedTuple):
     tip: Any
     force: Any
     in_contact: Any
+    q: Any
+    query: Any
+    target: Any
     gp: Any
 
     def status_name(self) -> str | list[str]:
@@ -115,20 +135,21 @@ def stack_configs(configs: list[RolloutConfig]) -> RolloutConfig:
     """Stack configurations into one whose numeric leaves have a leading batch axis.
 
     Raises:
-        ValueError: if the static fields (duration, capacity, kernel, max_substeps) differ.
+        ValueError: if the static fields (duration, capacity, kernel, max_substeps,
+            acquisition, n_desired, height_c) differ.
     """
     if not configs:
         raise ValueError("stack_configs: no configurations")
-    statics = {(c.duration, c.capacity, c.kernel, c.max_substeps) for c in configs}
+    statics = {c.statics() for c in configs}
     if len(statics) != 1:
         raise ValueError(f"stack_configs: static fields differ between configurations: {statics}")
-    arrs = [c.as_arrays(np.float64) for c in configs]
-    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *arrs)
+    arrs = [c.as_numpy() for c in configs]
+    return jax.tree.map(lambda *xs: np.stack(xs), *arrs)
 
 
 def _check_scene(scene) -> None:
-    if scene.robot != "probe":
-        raise ValueError(f"rollout supports the 'probe' robot only, got {scene.robot!r}")
+    if scene.robot not in ("probe", "arm"):
+        raise ValueError(f"rollout supports the 'probe' and 'arm' robots, got {scene.robot!r}")
 
 
 class _Stats(NamedTuple):
@@ -189,13 +210,15 @@ def _run_one(m, d0, cfg: RolloutConfig, key, *, scene, n_slow: int, capacity: in
     qa, da = np.asarray(scene.qpos_adr), np.asarray(scene.dof_adr)
     act = np.asarray(scene.actuator_ids)
     h = float(scene.mj_model.opt.timestep)
+    robot = robot_of(scene)
     slow, offset = slow_init(cfg, key, capacity, dtype)
-    d = d0.replace(qpos=d0.qpos.at[qa[:3]].add(offset))
+    d = d0.replace(qpos=d0.qpos.at[qa].add(robot.task_to_joint(d0.qpos[qa], offset)))
+    slow = slow._replace(origin=robot.pos(d.qpos[qa]))
     thr = cfg.contact_threshold
 
     def physics(c, qs, qds, n):
         d, lf, force, st = c
-        u, lf = pd(d.qpos[qa], d.qvel[da], qs, qds, n, lf, force, cfg, h)
+        u, lf = pd(d.qpos[qa], d.qvel[da], qs, qds, n, lf, force, cfg, h, robot)
         d = mjx.step(m, d.replace(ctrl=d.ctrl.at[act].set(u)))
         raw, _, pen = tip_contact_mjx(scene, m, d)
         force = filter_force(force, raw, cfg, h)
@@ -206,20 +229,22 @@ def _run_one(m, d0, cfg: RolloutConfig, key, *, scene, n_slow: int, capacity: in
         c, travel = carry
         d = c[0]
         kick = jnp.where(k == cfg.kick_tick, 1.0, 0.0) * cfg.kick_velocity
-        d = d.replace(qvel=d.qvel.at[da[:3]].add(kick))
-        x0 = d.qpos[qa[:3]]
-        qs, qds, n = ik_refs(slow, cfg, d.qpos[qa])
+        d = d.replace(qvel=d.qvel.at[da].add(robot.task_to_joint(d.qpos[qa], kick)))
+        x0 = robot.pos(d.qpos[qa])
+        qs, qds, n = ik_refs(slow, cfg, d.qpos[qa], robot)
         c = jax.lax.fori_loop(0, IK_EVERY, lambda _, c: physics(c, qs, qds, n), (d, *c[1:]))
-        x1 = c[0].qpos[qa[:3]]
+        q1 = c[0].qpos[qa]
+        x1 = robot.pos(q1)
         travel = travel + jnp.where(slow.contacted, jnp.linalg.norm(x1 - x0), 0.0)
         fn = jnp.linalg.norm(c[2])
-        return (c, travel), (x1, fn, fn > thr)
+        return (c, travel), (x1, fn, fn > thr, q1)
 
     def slow_step(carry, j):
         c, travel, slow, bad = carry
         d = c[0]
         _, cn, _ = tip_contact_mjx(scene, m, d)
-        slow2, sensed = slow_tick(slow, cfg, d.qpos[qa[:3]], c[2], cn, scene.tip_radius)
+        tip0 = robot.pos(d.qpos[qa])
+        slow2, sensed = slow_tick(slow, cfg, tip0, c[2], cn, scene.tip_radius)
         ks = j * SLOW_EVERY + jnp.arange(SLOW_EVERY)
         (c2, travel2), ys = jax.lax.scan(lambda cc, k: ik_tick(cc, k, slow2), (c, travel), ks)
         new = (c2, travel2, slow2)
@@ -228,9 +253,14 @@ def _run_one(m, d0, cfg: RolloutConfig, key, *, scene, n_slow: int, capacity: in
         finite = finite & jnp.isfinite(c2[1].integral)
         bad2 = bad | ~finite
         new = jax.tree.map(lambda a, b: jnp.where(bad2, b, a), new, (c, travel, slow))
-        tip0 = d.qpos[qa[:3]]
-        ys = (jnp.where(bad2, tip0, ys[0]), jnp.where(bad2, 0.0, ys[1]), ys[2] & ~bad2)
-        out = (d.time, travel, slow2.gp.n, sensed)
+        q0 = d.qpos[qa]
+        ys = (
+            jnp.where(bad2, tip0, ys[0]),
+            jnp.where(bad2, 0.0, ys[1]),
+            ys[2] & ~bad2,
+            jnp.where(bad2, q0, ys[3]),
+        )
+        out = (d.time, travel, slow2.gp.n, sensed, slow2.query, slow2.query + slow2.direction)
         return (*new, bad2), (out, ys)
 
     c0 = (d, limit_force_init(dtype), jnp.zeros(3, dtype), _stats_init(dtype))
@@ -240,8 +270,8 @@ def _run_one(m, d0, cfg: RolloutConfig, key, *, scene, n_slow: int, capacity: in
 
 
 def _finish(st: _Stats, slow, bad, outs, ys) -> RolloutResult:
-    t, travel, n, sensed = outs
-    tip, fn, inc = (a.reshape(-1, *a.shape[2:]) for a in ys)
+    t, travel, n, sensed, query, target = outs
+    tip, fn, inc, q = (a.reshape(-1, *a.shape[2:]) for a in ys)
     status = jnp.where(bad, DIVERGED, jnp.where(slow.contacted, OK, NO_CONTACT)).astype(jnp.int32)
     nan = jnp.full(t.shape, jnp.nan, t.dtype)
     return RolloutResult(
@@ -260,8 +290,28 @@ def _finish(st: _Stats, slow, bad, outs, ys) -> RolloutResult:
         tip=tip,
         force=fn,
         in_contact=inc,
+        q=q,
+        query=query,
+        target=target,
         gp=slow.gp,
     )
+
+
+#: XLA options for the arm's rollouts on CPU. Measured here (one run of the arm on the bowl,
+#: float32): default options 21 env-steps/s (compile 96 s); ``xla_disable_hlo_passes=fusion``
+#: 272 (131 s); these 6,585 (26 s). The slowdown is specific to deep kinematic trees inside
+#: nested loops: the same ``mjx.step`` in a flat ``lax.scan`` runs at ~6,500 steps/s with the
+#: defaults, and the probe (depth 2) is unaffected.
+ARM_CPU_COMPILER_OPTIONS: dict[str, Any] = dict(_scenes.DEEP_CHAIN_COMPILER_OPTIONS)
+
+
+def compiler_options(scene, batched: bool = False) -> dict[str, Any] | None:
+    """XLA options a run of ``scene`` is compiled with: :data:`ARM_CPU_COMPILER_OPTIONS` for the
+    arm on CPU (batched or not), else None (XLA's defaults)."""
+    del batched  # the same for one run and for a batch
+    if scene.robot == "arm" and jax.default_backend() == "cpu":
+        return dict(ARM_CPU_COMPILER_OPTIONS)
+    return None
 
 
 @functools.lru_cache(maxsize=32)
@@ -269,7 +319,7 @@ def _compiled(scene, n_slow: int, capacity: int, batched: bool):
     f = functools.partial(_run_one, scene=scene, n_slow=n_slow, capacity=capacity)
     if batched:
         f = jax.vmap(f, in_axes=(None, None, 0, 0))
-    return jax.jit(f)
+    return jax.jit(f, compiler_options=compiler_options(scene, batched))
 
 
 def _prepare(scene, config: RolloutConfig):
@@ -291,7 +341,7 @@ def rollout(scene, config: RolloutConfig, key, *, metrics: bool = False, **metri
     """One exploration run in MJX (jitted; compiled once per scene and static config fields).
 
     Args:
-        scene: a probe :class:`~jaxgpis.sim.scenes.Scene`.
+        scene: a probe or arm :class:`~jaxgpis.sim.scenes.Scene`.
         config: :class:`RolloutConfig` (scalar leaves).
         key: ``jax.random`` key (start jitter, first tangent direction).
         metrics: compute ``uncertainty``/``hausdorff`` at checkpoints (host-side, slow).
@@ -309,8 +359,9 @@ def rollout(scene, config: RolloutConfig, key, *, metrics: bool = False, **metri
 def batch_rollout(scene, configs: RolloutConfig, keys, *, metrics: bool = False, **metric_kw):
     """Many runs at once (``vmap``); ``configs`` from :func:`stack_configs`, ``keys`` (B,)."""
     d0, n_slow, cap, dtype = _prepare(scene, configs)
-    cfg = jax.tree.map(lambda a: jnp.asarray(a, jnp.int32 if a.dtype.kind == "i" else dtype),
-                       configs)
+    cfg = jax.tree.map(
+        lambda a: jnp.asarray(a, jnp.int32 if a.dtype.kind == "i" else dtype), configs
+    )
     res = _compiled(scene, n_slow, cap, True)(scene.mjx_model, d0, cfg, keys)
     if not metrics:
         return res
@@ -319,8 +370,13 @@ def batch_rollout(scene, configs: RolloutConfig, keys, *, metrics: bool = False,
 
 
 def add_metrics(
-    scene, config, res: RolloutResult, n_checkpoints: int = 4, resolution: int = 32,
-    samples: int = 2000, margin: float = 0.05,
+    scene,
+    config,
+    res: RolloutResult,
+    n_checkpoints: int = 4,
+    resolution: int = 32,
+    samples: int = 2000,
+    margin: float = 0.05,
 ) -> RolloutResult:
     """Fill ``uncertainty``/``hausdorff`` at ``n_checkpoints`` ticks after the first contact by
     fitting a GPIS to the data prefix recorded by then (host-side; one unbatched run)."""

@@ -4,11 +4,13 @@ The same pure controller pieces (``jaxgpis.sim._rollout_core``: ``slow_tick`` at
 at 100 Hz, ``pd`` at every physics step) are called jitted from a Python loop; the force filter
 and the contact statistics are the same formulas in numpy. Used to check MJX against C MuJoCo and
 as the sequential throughput baseline (its speed is bounded by ~1,100 jitted calls per simulated
-second, not by ``mj_step``).
+second, not by ``mj_step``). Robots: the probe and the 7-joint arm (tip position from
+``mj_kinematics``, the same forward kinematics the jitted controller differentiates).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -43,12 +45,21 @@ def tip_contact_mj(scene, d: mujoco.MjData) -> tuple[np.ndarray, np.ndarray, flo
 
 
 @functools.lru_cache(maxsize=8)
-def _jitted(capacity: int):
+def _jitted(robot: core.Robot, capacity: int):
     init = jax.jit(lambda cfg, key: core.slow_init(cfg, key, capacity, jnp.result_type(float)))
     slow = jax.jit(core.slow_tick, static_argnums=5)
-    ik = jax.jit(core.ik_refs)
-    pd = jax.jit(core.pd)
-    return init, slow, ik, pd
+    ik = jax.jit(functools.partial(core.ik_refs, robot=robot))
+    pd = jax.jit(functools.partial(core.pd, robot=robot))
+    to_joint = jax.jit(robot.task_to_joint)
+    return init, slow, ik, pd, to_joint
+
+
+def _tip(scene, robot: core.Robot, m: mujoco.MjModel, d: mujoco.MjData) -> np.ndarray:
+    """(3,) tip centre at the current qpos (probe: qpos[:3]; arm: ``mj_kinematics``)."""
+    if robot.kin is None:
+        return d.qpos[scene.qpos_adr[:3]].copy()
+    mujoco.mj_kinematics(m, d)
+    return d.site_xpos[scene.tip_site].copy()
 
 
 def rollout_c(scene, config: core.RolloutConfig, key) -> RolloutResult:
@@ -63,8 +74,11 @@ def rollout_c(scene, config: core.RolloutConfig, key) -> RolloutResult:
     h = float(m.opt.timestep)
     n_slow, cap = config.n_slow(h), config.gp_capacity(h)
     dtype = jnp.result_type(float)
-    cfg = config.as_arrays(dtype)
-    init_j, slow_j, ik_j, pd_j = _jitted(cap)
+    # duration and capacity do not enter the jitted pieces: normalise them so that runs of other
+    # lengths reuse the compiled controller (they are static, i.e. part of the cache key)
+    cfg = dataclasses.replace(config.as_arrays(dtype), duration=0.0, capacity=None)
+    robot = core.robot_of(scene)
+    init_j, slow_j, ik_j, pd_j, to_joint_j = _jitted(robot, cap)
     qa, da, act = scene.qpos_adr, scene.dof_adr, scene.actuator_ids
     thr = float(config.contact_threshold)
     tau = float(config.force_filter)
@@ -74,25 +88,27 @@ def rollout_c(scene, config: core.RolloutConfig, key) -> RolloutResult:
 
     slow, offset = init_j(cfg, key)
     d = scene.make_mj_data()
-    d.qpos[qa[:3]] += np.asarray(offset)
+    d.qpos[qa] += np.asarray(to_joint_j(d.qpos[qa].copy(), offset))
     mujoco.mj_forward(m, d)
+    slow = slow._replace(origin=jnp.asarray(_tip(scene, robot, m, d)))
     lf = limit_force_init(dtype)
     force = np.zeros(3)
     touched, t_first, n_after, n_con, f_sum, f_peak, pen_max = False, np.inf, 0, 0, 0.0, 0.0, 0.0
     travel = 0.0
-    T, TR, NP, SE, TIP, FN, INC = [], [], [], [], [], [], []
+    T, TR, NP, SE, TIP, FN, INC, Q, QU, TG = [], [], [], [], [], [], [], [], [], []
     diverged = False
     for j in range(n_slow):
         if not diverged:
             _, cn, _ = tip_contact_mj(scene, d)
             t_now = d.time
-            slow, sensed = slow_j(slow, cfg, d.qpos[qa[:3]].copy(), force, cn, scene.tip_radius)
+            x1 = _tip(scene, robot, m, d)
+            slow, sensed = slow_j(slow, cfg, x1, force, cn, scene.tip_radius)
             contacted = bool(slow.contacted)
-            tips, fns = [], []
+            tips, fns, qs_rec = [], [], []
             for k in range(j * core.SLOW_EVERY, (j + 1) * core.SLOW_EVERY):
                 if k == kick_tick:
-                    d.qvel[da[:3]] += kick
-                x0 = d.qpos[qa[:3]].copy()
+                    d.qvel[da] += np.asarray(to_joint_j(d.qpos[qa].copy(), kick))
+                x0 = x1
                 qs, qds, n = ik_j(slow, cfg, d.qpos[qa].copy())
                 for _ in range(core.IK_EVERY):
                     q, qd = d.qpos[qa].copy(), d.qvel[da].copy()
@@ -111,17 +127,22 @@ def rollout_c(scene, config: core.RolloutConfig, key) -> RolloutResult:
                     f_sum += fn if inc else 0.0
                     f_peak = max(f_peak, fn if touched else 0.0)
                     pen_max = max(pen_max, pen)
-                x1 = d.qpos[qa[:3]].copy()
+                x1 = _tip(scene, robot, m, d)
                 if contacted:
                     travel += float(np.linalg.norm(x1 - x0))
                 tips.append(x1)
                 fns.append(float(np.linalg.norm(force)))
+                qs_rec.append(d.qpos[qa].copy())
             if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
                 diverged = True
                 tips, fns = [TIP[-1] if TIP else x0] * core.SLOW_EVERY, [0.0] * core.SLOW_EVERY
-            last = (t_now, travel, int(slow.gp.n), bool(sensed))
+                qs_rec = [Q[-1] if Q else scene.home_qpos[qa]] * core.SLOW_EVERY
+            qu = np.asarray(slow.query)
+            tg = qu + np.asarray(slow.direction)
+            last = (t_now, travel, int(slow.gp.n), bool(sensed), qu, tg)
         T.append(last[0]), TR.append(last[1]), NP.append(last[2]), SE.append(last[3])
-        TIP.extend(tips), FN.extend(fns), INC.extend(f > thr for f in fns)
+        QU.append(last[4]), TG.append(last[5])
+        TIP.extend(tips), FN.extend(fns), INC.extend(f > thr for f in fns), Q.extend(qs_rec)
     status = core.DIVERGED if diverged else (core.OK if bool(slow.contacted) else core.NO_CONTACT)
     nan = np.full(n_slow, np.nan)
     return RolloutResult(
@@ -140,5 +161,8 @@ def rollout_c(scene, config: core.RolloutConfig, key) -> RolloutResult:
         tip=np.array(TIP),
         force=np.array(FN),
         in_contact=np.array(INC),
+        q=np.array(Q),
+        query=np.array(QU),
+        target=np.array(TG),
         gp=jax.tree.map(np.asarray, slow.gp),
     )

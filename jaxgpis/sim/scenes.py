@@ -34,8 +34,8 @@ iterations, pyramidal cones, dense Jacobians, Euler integration at 1 kHz. For ob
 many pieces MJX's broad phase keeps only the ``max_geom_pairs`` nearest pieces per collision
 function (C MuJoCo checks all).
 
-MJX on CPU: compiling a ``lax.scan`` of ``mjx.step`` takes ~10-25 s; batched arm rollouts need
-:data:`DEEP_CHAIN_COMPILER_OPTIONS` to be fast.
+MJX on CPU: compiling a ``lax.scan`` of ``mjx.step`` takes ~10-25 s; arm rollouts use
+``rollout.ARM_CPU_COMPILER_OPTIONS`` (= :data:`DEEP_CHAIN_COMPILER_OPTIONS`) to be fast.
 """
 
 from __future__ import annotations
@@ -68,13 +68,12 @@ __all__ = [
 
 Robot = Literal["probe", "arm"]
 
-#: XLA options for compiling *batched* (``vmap``) MJX rollouts of the arm on CPU, as in
-#: ``jax.jit(f).lower(d).compile(compiler_options=DEEP_CHAIN_COMPILER_OPTIONS)``. XLA:CPU's
-#: fusion duplicates the chained body transforms of MJX's kinematics, which grows exponentially
-#: with tree depth: the 8-deep arm ran at ~20 env-steps/s at batch 32 with default options and
-#: ~4,500 with fusion off. Not for the probe (depth 2) or unbatched runs, where fusion off is
-#: 4-10x slower.
-DEEP_CHAIN_COMPILER_OPTIONS: dict[str, str] = {"xla_disable_hlo_passes": "fusion"}
+#: XLA options for compiling MJX rollouts of the arm on CPU, as in
+#: ``jax.jit(f).lower(d).compile(compiler_options=DEEP_CHAIN_COMPILER_OPTIONS)``. XLA:CPU's new
+#: fusion emitters run ``mjx.step`` of the 8-deep arm ~100x slower inside nested loops (21 vs
+#: 6,585 env-steps/s for one run; fusion off entirely: 272). Used for all arm rollouts, batched
+#: or not (``rollout.ARM_CPU_COMPILER_OPTIONS``).
+DEEP_CHAIN_COMPILER_OPTIONS: dict[str, bool] = {"xla_cpu_use_fusion_emitters": False}
 
 # contype / conaffinity: the tip (and optionally the shaft) carries both bits, the environment
 # carries both bits too; robot links carry none. Static geoms never collide with each other
