@@ -455,7 +455,10 @@ def resize(state: GPISState, capacity: int) -> GPISState:
 
 
 def valid_data(state: GPISState) -> tuple[np.ndarray, np.ndarray]:
-    """Host-side: the ``(n, d)`` inputs and ``(n,)`` targets currently in the model."""
+    """Host-side: the ``(n, d)`` inputs and ``(n,)`` targets currently in the model.
+
+    With gradient observations these are rows of functionals: ``state.coef[:n]`` says which.
+    """
     n = int(state.n)
     return np.asarray(state.X[:n]), np.asarray(state.y[:n])
 
@@ -749,8 +752,9 @@ def add_normal(state: GPISState, x, normal, magnitude=None, value=None) -> GPISS
       (``t . grad f(x) = 0`` for an orthonormal tangent basis) -- no assumption on the gradient's
       length; the sign of the normal is carried by the value data around it.
     * ``magnitude=s``: the full gradient ``grad f(x) = s n`` (``d`` rows), as in Dragiev et al.;
-      ``s`` must match the model's slope at the surface (about ``1 / length_scale`` ... see
-      docs), or the level set is pulled towards or away from the data.
+      ``s`` must match the model's slope at the surface, or the level set is distorted; that
+      slope is not known in advance (0.7-10 at the box's contacts in one exploration, see
+      README), which is why the tangent form is the default.
 
     Args:
         state: current state (with gradients, see :func:`add_observations`).
