@@ -147,6 +147,7 @@ def sliding_ik(
     *,
     rot_fn: Fn | None = None,
     tool_axis: ArrayLike = (0.0, 0.0, 1.0),
+    tool_dir: ArrayLike | None = None,
     q_limits: tuple[ArrayLike, ArrayLike] | None = None,
     max_substeps: int = 4,
 ) -> IKRefs:
@@ -160,6 +161,8 @@ def sliding_ik(
         params: :class:`ControllerParams`.
         rot_fn: optional q -> (3, 3) end-effector orientation; adds the tool-axis task.
         tool_axis: (3,) tool axis in the end-effector frame that should point into the surface.
+        tool_dir: (3,) fixed world direction for the tool axis instead (e.g. straight down for
+            a stick held vertical); None points it along ``-n``.
         q_limits: optional (q_min, q_max), each (n,); adds the joint-limit task.
         max_substeps: static sub-step count of :func:`projected_reference`.
 
@@ -179,7 +182,10 @@ def sliding_ik(
         Task(lambda qq: -jnp.dot(n, pos_fn(qq))[None], None, p.v_n, 0.0, p.k_n),
     ]
     if rot_fn is not None:
-        tasks.append(Task(orientation_task(rot_fn, tool_axis), -n, None, p.k_orient, p.k_orient))
+        target = -n if tool_dir is None else jnp.asarray(tool_dir, dt)
+        tasks.append(
+            Task(orientation_task(rot_fn, tool_axis), target, None, p.k_orient, p.k_orient)
+        )
     if q_limits is not None:
         phi_lim = joint_limit_task(q_limits[0], q_limits[1], p.limit_margin)
         tasks.append(Task(phi_lim, jnp.zeros_like(q), None, p.k_limit, p.k_limit))

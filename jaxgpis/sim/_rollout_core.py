@@ -184,32 +184,25 @@ class RolloutConfig:
     def gp_capacity(self, timestep: float) -> int:
         return self.capacity or self.n_slow(timestep) + 8
 
-    def as_numpy(self) -> RolloutConfig:
-        """Leaves as numpy float64 arrays (``kick_tick`` int32), e.g. for stacking a batch."""
+    def _cast(self, asarray, dtype) -> RolloutConfig:
         out = {}
         for f in dataclasses.fields(self):
             if f.metadata.get("static"):
                 continue
             v = getattr(self, f.name)
             if f.name == "controller":
-                out[f.name] = ControllerParams(*(np.asarray(x, np.float64) for x in v))
+                out[f.name] = ControllerParams(*(asarray(x, dtype) for x in v))
             else:
-                out[f.name] = np.asarray(v, np.int32 if f.name == "kick_tick" else np.float64)
+                out[f.name] = asarray(v, np.int32 if f.name == "kick_tick" else dtype)
         return dataclasses.replace(self, **out)
+
+    def as_numpy(self) -> RolloutConfig:
+        """Leaves as numpy float64 arrays (``kick_tick`` int32), e.g. for stacking a batch."""
+        return self._cast(np.asarray, np.float64)
 
     def as_arrays(self, dtype) -> RolloutConfig:
         """Leaves as ``dtype`` arrays (``kick_tick`` int32), so one compilation serves all."""
-
-        out = {}
-        for f in dataclasses.fields(self):
-            if f.metadata.get("static"):
-                continue
-            v = getattr(self, f.name)
-            if f.name == "controller":
-                out[f.name] = ControllerParams(*(jnp.asarray(x, dtype) for x in v))
-            else:
-                out[f.name] = jnp.asarray(v, jnp.int32 if f.name == "kick_tick" else dtype)
-        return dataclasses.replace(self, **out)
+        return self._cast(jnp.asarray, dtype)
 
 
 class Slow(NamedTuple):

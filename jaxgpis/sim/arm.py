@@ -28,9 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxgpis.control import ControllerParams, Task, ik_step, joint_limit_task, orientation_task
-from jaxgpis.control._utils import safe_unit
-from jaxgpis.control.tangent import position_stiffness, projected_reference
+from jaxgpis.control import ControllerParams, sliding_ik
 
 __all__ = [
     "ArmKinematics",
@@ -263,31 +261,19 @@ def arm_ik(
     Returns:
         (q* (7,), qdot* (7,), n (3,)): the IK references (eq. 18-19) and the normal used.
     """
-    dt = q.dtype
-    p = ControllerParams(*(jnp.asarray(v, dt) for v in params))
-    x = pos_fn(q)
-    n = safe_unit(normal_fn(x))
-    x_ref = projected_reference(x, d, normal_fn, p.max_step, max_substeps)
-    tasks = [
-        Task(pos_fn, x_ref, None, position_stiffness(n, p.k_p), position_stiffness(n, p.k_d)),
-        Task(lambda qq: -jnp.dot(n, pos_fn(qq))[None], None, p.v_n, 0.0, p.k_n),
-        Task(
-            orientation_task(rot_fn, tool_axis),
-            jnp.asarray(tool_dir, dt),
-            None,
-            p.k_orient,
-            p.k_orient,
-        ),
-        Task(
-            joint_limit_task(q_limits[0], q_limits[1], p.limit_margin),
-            jnp.zeros_like(q),
-            None,
-            p.k_limit,
-            p.k_limit,
-        ),
-    ]
-    sol = ik_step(q, tasks, posture_weight=p.w_posture)
-    return sol.q_star, sol.qdot_star, n
+    refs = sliding_ik(
+        q,
+        pos_fn,
+        normal_fn,
+        d,
+        params,
+        rot_fn=rot_fn,
+        tool_axis=tool_axis,
+        tool_dir=tool_dir,
+        q_limits=q_limits,
+        max_substeps=max_substeps,
+    )
+    return refs.q_star, refs.qdot_star, refs.n
 
 
 def approach_direction(scene: Any, target: Any) -> np.ndarray:
