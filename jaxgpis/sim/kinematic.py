@@ -370,6 +370,7 @@ class _Run:
         self.hist = {k: [] for k in keys}
         self.mesh = None
         self.next_checkpoint = 0.0
+        self.idle_rounds = 0
         self.t0 = time.perf_counter()
         self.truth = shape.sample_surface(cfg.hausdorff_samples, key)
         self.truth_normals = np.asarray(shape.normal_batch(jnp.asarray(self.truth)))
@@ -448,6 +449,16 @@ class _Run:
             )
         thr = self.cfg.u_threshold
         return thr is not None and np.isfinite(U) and U < thr
+
+    def stalled(self, before: float, travel: float) -> bool:
+        """Count an outer round of a strategy loop; True after ``_MAX_IDLE_ROUNDS`` rounds in a
+        row without travel (neither the greedy step nor a re-plan moves the probe, e.g. at the
+        maximum of a normal-finding acquisition): the loop then stops instead of spinning."""
+        self.idle_rounds = self.idle_rounds + 1 if travel <= before + 1e-6 else 0
+        if self.idle_rounds < _MAX_IDLE_ROUNDS:
+            return False
+        self.record(travel, force=True)
+        return True
 
     def _after(self, t: float) -> float:
         """The checkpoint following travel ``t`` (the budget when none is left)."""
@@ -553,7 +564,6 @@ _MAX_IDLE_ROUNDS = 3  # outer rounds without travel before a run gives up ("stal
 def _explore_greedy(run: _Run, p, retarget: bool):
     cfg, travel = run.cfg, 0.0
     prev = np.zeros(3)
-    idle = 0
     while travel < run.budget - 1e-9:
         start = travel
         until = min(run.next_checkpoint, run.budget)
@@ -576,18 +586,13 @@ def _explore_greedy(run: _Run, p, retarget: bool):
                     prev = np.zeros(3)
                     if run.record(travel):
                         return "threshold"
-        idle = idle + 1 if travel <= start + 1e-6 else 0
-        if idle >= _MAX_IDLE_ROUNDS:
-            # neither the greedy step nor a global re-plan moves the probe (e.g. it sits at the
-            # maximum of a normal-finding acquisition): stop instead of spinning
-            run.record(travel, force=True)
+        if run.stalled(start, travel):
             return "stalled"
     return "ok"
 
 
 def _explore_global(run: _Run, p):
     cfg, travel = run.cfg, 0.0
-    idle = 0
     while travel < run.budget - 1e-9:
         before = travel
         mesh = run.plan_mesh()
@@ -604,9 +609,7 @@ def _explore_global(run: _Run, p):
             )
         if run.record(travel):
             return "threshold"
-        idle = idle + 1 if travel <= before + 1e-6 else 0
-        if idle >= _MAX_IDLE_ROUNDS:
-            run.record(travel, force=True)
+        if run.stalled(before, travel):
             return "stalled"
     return "ok"
 
