@@ -4,7 +4,8 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
-from jaxgpis.control._utils import as_matrix, float_dtype
+from jaxgpis.control._utils import as_matrix
+from jaxgpis.numerics import float_dtype
 
 
 def compliance_projector(p: ArrayLike, gamma: ArrayLike) -> Array:

@@ -8,8 +8,9 @@ from jax import Array
 from jax.scipy.linalg import cho_factor, cho_solve
 from jax.typing import ArrayLike
 
-from jaxgpis.control._utils import as_matrix, float_dtype, value_and_jacfwd
+from jaxgpis.control._utils import as_matrix
 from jaxgpis.control.tasks import Task
+from jaxgpis.numerics import float_dtype, value_and_jacfwd
 
 
 class IKSolution(NamedTuple):

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
-from jaxgpis.control._utils import float_dtype
+from jaxgpis.numerics import float_dtype
 
 
 class LimitForceState(NamedTuple):

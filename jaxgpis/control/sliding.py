@@ -22,12 +22,12 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
-from jaxgpis.control._utils import float_dtype, safe_unit, value_and_jacfwd
 from jaxgpis.control.compliance import compliant_stiffness, pd_torque
 from jaxgpis.control.ik import ik_step
 from jaxgpis.control.limit_force import LimitForceState, limit_force_torque, limit_force_update
 from jaxgpis.control.tangent import position_stiffness, projected_reference
 from jaxgpis.control.tasks import Task, joint_limit_task, orientation_task
+from jaxgpis.numerics import float_dtype, safe_unit, value_and_jacfwd
 
 Fn = Callable[[Array], Array]
 

@@ -7,19 +7,16 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
-from jaxgpis.control._utils import float_dtype, safe_norm, safe_unit
+from jaxgpis.numerics import float_dtype, safe_norm, safe_unit
+from jaxgpis.numerics import tangent_basis as _tangent_rows
+from jaxgpis.numerics import tangent_projector as _tangent_projector
 
 
 def tangent_basis(n: ArrayLike) -> tuple[Array, Array]:
     """Orthonormal tangent vectors t1, t2 with (t1, t2, n) a right-handed frame (eq. 13).
 
-    Uses Frisvad's closed form (J. Graphics Tools 2012), t1 = (1 - nx^2 / (1 + nz), -nx ny / (1 +
-    nz), -nx), t2 = n x t1, which is smooth on the whole sphere except at n = (0, 0, -1): there the
-    limit depends on the direction of approach, and exactly at it t1 = (0, -1, 0) is returned. For
-    nz < 0 the factor 1 / (1 + nz) is evaluated as (1 - nz) / (nx^2 + ny^2) (the same number for
-    unit n), so there is no cancellation near the singular pole; a final Gram-Schmidt pass keeps the
-    frame orthonormal to working precision. Since a continuous tangent field on the sphere cannot
-    exist, one such direction is unavoidable. The stiffness (eq. 12) does not depend on this choice.
+    The two rows of :func:`jaxgpis.numerics.tangent_basis` (Frisvad's closed form, smooth except
+    at n = (0, 0, -1); see there). The stiffness (eq. 12) does not depend on this choice.
 
     Args:
         n: (3,) surface normal (normalised here).
@@ -27,35 +24,12 @@ def tangent_basis(n: ArrayLike) -> tuple[Array, Array]:
     Returns:
         (t1, t2): two (3,) unit vectors, t1 . t2 = t1 . n = t2 . n = 0.
     """
-    n = jnp.asarray(n)
-    n = safe_unit(n.astype(float_dtype(n)))
-    nx, ny, nz = n[0], n[1], n[2]
-    s = nx * nx + ny * ny
-    upper = nz >= 0
-    pole = (~upper) & (s <= 0)
-    # Both branches equal 1 / (1 + nz) for unit n; each is used where it is well conditioned.
-    inv = jnp.where(
-        upper, 1 / (1 + jnp.where(upper, nz, 0)), (1 - nz) / jnp.where(pole | upper, 1, s)
-    )
-    t1 = jnp.stack([1 - nx * nx * inv, -nx * ny * inv, -nx])
-    t1 = jnp.where(pole, jnp.array([0.0, -1.0, 0.0], n.dtype), t1)
-    t1 = safe_unit(t1 - jnp.dot(t1, n) * n)
-    t2 = jnp.cross(n, t1)
-    return t1, t2
+    t = _tangent_rows(n)
+    return t[0], t[1]
 
 
-def tangent_projector(n: ArrayLike) -> Array:
-    """The tangent-plane projector P_n = I_3 - n n^T (eq. 15).
-
-    Args:
-        n: (3,) unit normal.
-
-    Returns:
-        (3, 3) symmetric idempotent matrix with P n = 0.
-    """
-    n = jnp.asarray(n)
-    n = n.astype(float_dtype(n))
-    return jnp.eye(3, dtype=n.dtype) - jnp.outer(n, n)
+#: The tangent-plane projector P_n = I_3 - n n^T (eq. 15), shared with the strategies.
+tangent_projector = _tangent_projector
 
 
 def position_stiffness(n: ArrayLike, k: ArrayLike, k_normal: ArrayLike = 0.0) -> Array:

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 
 from jaxgpis import gpis
 from jaxgpis.acquisition import Acquisition, variance
-from jaxgpis.control.tangent import tangent_projector  # eq. 15, shared with the controller
 from jaxgpis.gpis import GPISState
+from jaxgpis.numerics import tangent_projector  # eq. 15, shared with the controller
 
 
 def projected_gradient(

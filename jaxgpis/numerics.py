@@ -1,0 +1,130 @@
+"""Shared numerical helpers: safe norms and square roots, dtypes, the tangent frame (eq. 13, 15).
+
+The one home of these small pieces: the kernels, the GPIS core, the shapes, the strategies and the
+controller all import them from here (``control`` imports nothing else of the package). Every
+function works on single points and is batched with ``vmap``; the safe variants have finite
+(zero) gradients where the plain formula would give NaN.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+from jax.typing import ArrayLike
+
+__all__ = [
+    "float_dtype",
+    "is_concrete",
+    "safe_norm",
+    "safe_sqrt",
+    "safe_unit",
+    "tangent_basis",
+    "tangent_projector",
+    "value_and_jacfwd",
+]
+
+
+def float_dtype(*xs: ArrayLike) -> Any:
+    """The floating dtype ``xs`` promote to (Python scalars are weak and do not promote).
+
+    Integer or boolean inputs give JAX's default float (float32, or float64 under x64).
+    """
+    dt = jnp.result_type(*xs)
+    return dt if jnp.issubdtype(dt, jnp.floating) else jnp.result_type(dt, float)
+
+
+def is_concrete(*trees: Any) -> bool:
+    """True when no leaf of ``trees`` is a tracer (i.e. the call is eager, not under jit/vmap)."""
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(trees))
+
+
+def safe_sqrt(s: ArrayLike) -> Array:
+    """``sqrt(s)`` for ``s > 0`` and 0 elsewhere, with a zero (not infinite) gradient at 0."""
+    s = jnp.asarray(s)
+    pos = s > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1)), 0)
+
+
+def safe_norm(v: ArrayLike, axis: int | None = -1, keepdims: bool = False) -> Array:
+    """Euclidean norm along ``axis`` with a zero (not NaN) gradient at the origin."""
+    v = jnp.asarray(v)
+    return safe_sqrt(jnp.sum(v * v, axis=axis, keepdims=keepdims))
+
+
+def safe_unit(v: ArrayLike, axis: int = -1) -> Array:
+    """``v / |v|`` along ``axis``, and 0 (with finite gradients) where ``v = 0``."""
+    v = jnp.asarray(v)
+    nrm = safe_norm(v, axis=axis, keepdims=True)
+    return jnp.where(nrm > 0, v / jnp.where(nrm > 0, nrm, 1), jnp.zeros_like(v))
+
+
+def tangent_basis(n: ArrayLike) -> Array:
+    """``(d - 1, d)`` orthonormal rows spanning the plane orthogonal to the normal ``n``.
+
+    * ``d = 3``: Frisvad's closed form (J. Graphics Tools 2012),
+      ``t1 = (1 - nx^2 / (1 + nz), -nx ny / (1 + nz), -nx)``, ``t2 = n x t1``, so that
+      ``(t1, t2, n)`` is a right-handed frame (eq. 13). It is smooth on the whole sphere except
+      at ``n = (0, 0, -1)``, where the limit depends on the direction of approach; exactly there
+      ``t1 = (0, -1, 0)``. For ``nz < 0`` the factor ``1 / (1 + nz)`` is evaluated as
+      ``(1 - nz) / (nx^2 + ny^2)`` (the same number for unit ``n``), so there is no cancellation
+      near that pole; a final Gram-Schmidt pass keeps the frame orthonormal to working
+      precision. A continuous tangent field on the sphere cannot exist, so one such direction is
+      unavoidable; the projector (eq. 15) and the stiffness (eq. 12) do not depend on it.
+    * ``d = 2``: the normal turned by +90 degrees (smooth everywhere).
+    * other ``d``: a Householder reflection mapping ``e_0`` to ``-sign(n_0) n``.
+
+    Args:
+        n: ``(d,)`` normal (normalised here).
+
+    Returns:
+        ``(d - 1, d)`` rows ``T`` with ``T T^T = I`` and ``T n = 0``.
+    """
+    n = jnp.asarray(n)
+    n = safe_unit(n.astype(float_dtype(n)))
+    d = n.shape[-1]
+    if d == 2:
+        return jnp.stack([-n[1], n[0]])[None]
+    if d != 3:
+        s = jnp.where(n[0] >= 0, 1.0, -1.0).astype(n.dtype)
+        u = n + s * jnp.eye(d, dtype=n.dtype)[0]
+        H = jnp.eye(d, dtype=n.dtype) - 2.0 * jnp.outer(u, u) / jnp.dot(u, u)
+        return H[1:]
+    nx, ny, nz = n[0], n[1], n[2]
+    s = nx * nx + ny * ny
+    upper = nz >= 0
+    pole = (~upper) & (s <= 0)
+    # Both branches equal 1 / (1 + nz) for unit n; each is used where it is well conditioned.
+    inv = jnp.where(
+        upper, 1 / (1 + jnp.where(upper, nz, 0)), (1 - nz) / jnp.where(pole | upper, 1, s)
+    )
+    t1 = jnp.stack([1 - nx * nx * inv, -nx * ny * inv, -nx])
+    t1 = jnp.where(pole, jnp.array([0.0, -1.0, 0.0], n.dtype), t1)
+    t1 = safe_unit(t1 - jnp.dot(t1, n) * n)
+    t2 = jnp.cross(n, t1)
+    return jnp.stack([t1, t2])
+
+
+def tangent_projector(n: ArrayLike) -> Array:
+    """The tangent-plane projector ``P_n = I - n n^T`` (eq. 15).
+
+    Args:
+        n: ``(d,)`` unit normal.
+
+    Returns:
+        ``(d, d)`` symmetric idempotent matrix with ``P n = 0``.
+    """
+    n = jnp.asarray(n)
+    n = n.astype(float_dtype(n))
+    return jnp.eye(n.shape[-1], dtype=n.dtype) - jnp.outer(n, n)
+
+
+def value_and_jacfwd(phi: Callable[[Array], Array], q: Array) -> tuple[Array, Array]:
+    """``phi(q)`` and its ``(m, n)`` Jacobian by forward mode, evaluating phi's primal once."""
+    y, f_jvp = jax.linearize(phi, q)
+    basis = jnp.eye(q.shape[0], dtype=q.dtype)
+    jac = jax.vmap(f_jvp, out_axes=-1)(basis)
+    return y, jnp.reshape(jac, (-1, q.shape[0]))
