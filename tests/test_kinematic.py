@@ -144,16 +144,68 @@ def test_a_probe_that_cannot_move_stalls_instead_of_spinning(monkeypatch, strate
     global re-plan leading nowhere). Every slide is made to go nowhere here."""
     calls = {"n": 0}
 
-    def nowhere_greedy(run, p, travel, until, prev):
+    def nowhere(run, plan, slide, until):
         calls["n"] += 1
         assert calls["n"] < 50, "explore keeps retrying a probe that cannot move"
-        return np.asarray(p), float(travel), np.asarray(prev)
+        return slide
 
-    def nowhere_path(run, p, travel, points, budget):
-        return np.asarray(p), float(travel)
-
-    monkeypatch.setattr(K, "_slide_greedy", nowhere_greedy)
-    monkeypatch.setattr(K, "_slide_path", nowhere_path)
+    monkeypatch.setattr(K._Run, "slide", nowhere)
     res = K.explore(shapes.Sphere(radius=0.15), strategy, budget=0.5, key=0, **FAST)
     assert res.status == "stalled"
     assert res.travel[-1] == 0.0 and np.isfinite(res.uncertainty).all()
+
+
+@pytest.mark.parametrize("strategy", K.STRATEGIES)
+def test_metrics_never_steer(strategy):
+    """The metric checkpoints observe a run: every 0.1 m or every 0.5 m, the same path and the
+    same final state (re-planning has its own settings)."""
+    kw = dict(FAST, hausdorff_samples=300, mesh_resolution=16, plan_resolution=20)
+    kw.pop("checkpoint")
+    a = K.explore(BOX, strategy, budget=0.6, key=1, checkpoint=0.1, **kw)
+    b = K.explore(BOX, strategy, budget=0.6, key=1, checkpoint=0.5, **kw)
+    assert a.status == b.status
+    if "probe" not in strategy:  # touches hop >= 0.2 m: both spacings record after each touch
+        assert len(a.travel) > len(b.travel)  # really observed at different places
+    np.testing.assert_array_equal(a.path, b.path)
+    np.testing.assert_array_equal(a.in_contact, b.in_contact)
+    n = int(a.state.n)
+    assert n == int(b.state.n) and n > 30
+    np.testing.assert_array_equal(np.asarray(a.state.X[:n]), np.asarray(b.state.X[:n]))
+    np.testing.assert_array_equal(np.asarray(a.state.y[:n]), np.asarray(b.state.y[:n]))
+    assert a.travel[-1] == b.travel[-1]
+
+
+def test_greedy_run_is_explore_greedy_as_a_pure_function():
+    """greedy_run reproduces explore("greedy") (same world, same steps) and is vmappable over
+    its numeric settings: a batch equals the runs one by one."""
+    d = (-1.0, 0.2, -0.3)
+    ref = K.explore(BOX, "greedy", budget=0.3, start_direction=d, **FAST)
+    run = K.greedy_run(BOX, start_direction=d, budget=0.3)
+    assert bool(run.contact) and not bool(run.stalled)
+    n = int(run.state.n)
+    assert n == int(ref.state.n)
+    tol = 1e-5 if run.state.dtype == np.float32 else 1e-9
+    np.testing.assert_allclose(np.asarray(run.state.X[:n]), np.asarray(ref.state.X[:n]), atol=tol)
+    np.testing.assert_allclose(float(run.travel), ref.travel[-1], rtol=1e-6)
+
+    import jax
+
+    import jaxgpis as gp
+
+    ls = jnp.array([0.15, 0.25])
+    alphas = jnp.array([0.03, 0.05])
+    batch = jax.vmap(
+        lambda l, a: K.greedy_run(BOX, gp.GPISParams(length_scale=l), d, budget=0.2, alpha=a)
+    )(ls, alphas)
+    assert batch.travel.shape == (2,) and batch.state.X.shape[0] == 2
+    for i in range(2):
+        one = K.greedy_run(
+            BOX, gp.GPISParams(length_scale=float(ls[i])), d, budget=0.2, alpha=float(alphas[i])
+        )
+        k = int(one.n_path)
+        assert int(batch.n_path[i]) == k > 10
+        np.testing.assert_allclose(np.asarray(batch.path[i, :k]), np.asarray(one.path[:k]), atol=tol)
+    # different length scales really give different paths
+    assert not np.allclose(np.asarray(batch.path[0, :10]), np.asarray(batch.path[1, :10]))
+    with pytest.raises(ValueError, match="capacity"):
+        jax.vmap(lambda b: K.greedy_run(BOX, budget=b))(jnp.array([0.1, 0.2]))

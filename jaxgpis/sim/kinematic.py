@@ -1,15 +1,20 @@
-"""An idealised sliding simulator: the exploration strategies without physics (paper sec. VII-A).
+"""The idealised sliding simulator's driver: any policy explored without physics (sec. VII-A).
 
-The probe moves along the strategy's reference and is projected back onto the true surface through
-its signed distance function -- the ideal of what the compliant controller does. Tactile data are
+:func:`explore` asks a policy (:mod:`jaxgpis.strategies.policies`) for plans and executes them
+in the idealised world (:mod:`jaxgpis.sim.ideal`): the probe follows the plan's reference and is
+projected back onto the true surface through its signed distance function. Tactile data are
 recorded every ``spacing`` metres of travel (the paper's 5 Hz loop at a sliding speed of
 ``5 * spacing`` m/s): contacts (``c = 0``) while sliding, free-space points (``c = 1``) while
 approaching. A run starts the paper's way: only a direction in which the object lies is known, and
 the probe moves along it until the first contact. It ends when the travel budget is spent or the
 uncertainty measure (eq. 8) drops below ``u_threshold``.
 
-Strategies: ``"greedy"`` (eq. 28, a fully jitted ``while_loop`` between metric checkpoints),
-``"global"`` (eq. 29 on the mesh, receding horizon, host step between horizons),
+Metrics are an observer: they are evaluated at the checkpoints, and a plan split by a checkpoint
+continues exactly where it stopped, so the checkpoint spacing never changes a run's path (only
+``u_threshold``, a stopping rule evaluated at the checkpoints, reads them).
+
+Strategies (each a policy): ``"greedy"`` (eq. 28, jitted ``while_loop`` segments),
+``"global"`` (eq. 29 on the mesh, receding horizon, host re-plan between horizons),
 ``"random_probe"`` and ``"active_probe"`` (touch probing baselines charged the straight distance
 plus ``lift_cost`` per touch), and ``"greedy_global"``, ours: greedy sliding that re-targets the
 global variance maximum along a Dijkstra path whenever the local variance has dropped well below
@@ -21,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from functools import partial
 from typing import Any
 
 import jax
@@ -32,11 +36,20 @@ from jaxgpis import gpis, metrics, surface
 from jaxgpis.acquisition import Acquisition, variance
 from jaxgpis.gpis import GPISParams, GPISState
 from jaxgpis.shapes import Shape
-from jaxgpis.strategies.global_path import global_path, truncate_path
-from jaxgpis.strategies.greedy import greedy_direction, tangent_projector
+from jaxgpis.sim import ideal
+from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module since round 1)
+    GreedyRun,
+    greedy_run,
+    project_to_surface,
+    ray_cast,
+    slide_step,
+)
+from jaxgpis.strategies import policies
+from jaxgpis.strategies.policies import Observation, Plan, PlanKind, Policy
 
 STRATEGIES = ("greedy", "global", "random_probe", "active_probe", "greedy_global")
 _MAX_WAYPOINTS = 512
+_MAX_IDLE_PLANS = 3  # plans in a row without travel before a run gives up ("stalled")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +65,8 @@ class ExploreConfig:
         free_min_distance: free-space samples are recorded only this far (m) from the surface.
         approach_length: touch probes record free space along this last stretch of approach.
         lift_cost: travel charged per lift-off/touch-down of the probing baselines (m).
-        checkpoint: travel between metric evaluations (m).
+        checkpoint: travel between metric evaluations (m). Observation only: it never changes
+            the run (see ``retarget_distance`` for the re-planning of ``greedy_global``).
         checkpoints: explicit travel lengths (m) for the metric evaluations instead of a regular
             ``checkpoint`` spacing (e.g. ``(0.5, 1, 2, 4, 8)``); 0 is always recorded.
         mesh_resolution: grid cells per axis for the metric meshes.
@@ -60,7 +74,10 @@ class ExploreConfig:
         t_star: fraction of each global path travelled before re-planning.
         min_horizon: shortest stretch travelled per global plan (m).
         retarget_ratio: greedy_global re-targets when V(probe) < ratio * max vertex variance.
-        u_threshold: stop when the uncertainty measure falls below it (None: budget only).
+        retarget_distance: greedy travel (m) between two re-target checks of greedy_global.
+        u_threshold: stop when the uncertainty measure falls below it (None: budget only); it
+            is evaluated at the metric checkpoints, so with it the checkpoints decide when a
+            run stops (never where it goes).
         hausdorff_samples: samples of each surface for the Hausdorff distance.
         margin: metric/planning meshes cover the object's bounds plus this margin (m).
         normals: also record the surface normal at every contact (a sensor that measures
@@ -85,6 +102,7 @@ class ExploreConfig:
     t_star: float = 0.5
     min_horizon: float = 0.05
     retarget_ratio: float = 0.5
+    retarget_distance: float = 0.25
     u_threshold: float | None = None
     hausdorff_samples: int = 4000
     margin: float = 0.2
@@ -105,16 +123,6 @@ class ExploreConfig:
 
 
 _NORMAL_MODES = {"none": 1, "tangent": 3, "gradient": 4}
-
-
-def _observe_contact(state, shape, p, normals: str, magnitude: float):
-    """Record a contact at ``p`` (value 0) and, if the sensor gives them, its normal."""
-    zero = jnp.zeros((), p.dtype)
-    if normals == "none":
-        return gpis.add(state, p, zero)
-    n = shape.normal(p)
-    mag = None if normals == "tangent" else magnitude
-    return gpis.add_normal(state, p, n, magnitude=mag, value=zero)
 
 
 @dataclasses.dataclass
@@ -174,206 +182,104 @@ class ExploreResult:
         return metrics.History(self.travel, self.n_points, self.uncertainty, self.hausdorff)
 
 
-# ---------------------------------------------------------------------------------------------
-# geometry of the true object (the ideal controller)
-
-
-def project_to_surface(shape: Shape, q: jax.Array, iters: int = 4) -> jax.Array:
-    """Closest-point projection onto the zero level set of the true SDF (Newton steps)."""
-
-    def body(_, p):
-        g = jax.grad(shape.sdf)(p)
-        g = g / jnp.maximum(jnp.linalg.norm(g), 1e-12)
-        return p - shape.sdf(p) * g
-
-    return jax.lax.fori_loop(0, iters, body, q)
-
-
-def slide_step(
-    shape: Shape, state: GPISState, p: jax.Array, d: jax.Array, step: float, iters: int = 24
-) -> jax.Array:
-    """One ideal sliding step: move ``step`` along the unit tangent ``d``, then along the GP's
-    inward normal until contact (what the normal-velocity task of eq. 11 does), so the probe
-    wraps around convex edges instead of sticking to them; a final closest-point projection puts
-    it exactly on the true surface. If that lands more than 1.5 steps away (a poor early normal),
-    the closest-point projection of the stepped point is used instead."""
-    q = p + step * d
-    n = gpis.normal(state, q)
-    n_true = jax.grad(shape.sdf)(q)
-    n = jnp.where(jnp.linalg.norm(n) > 0.5, n, n_true / jnp.maximum(jnp.linalg.norm(n_true), 1e-12))
-    along = project_to_surface(
-        shape, jax.lax.fori_loop(0, iters, lambda _, x: x - shape.sdf(x) * n, q)
-    )
-    closest = project_to_surface(shape, q)
-    # a poor early normal can send the ray far across the object: keep steps local
-    return jnp.where(jnp.linalg.norm(along - p) <= 1.5 * step, along, closest)
-
-
-def ray_cast(shape: Shape, origin, direction, max_distance: float = 3.0, tol: float = 1e-6):
-    """Sphere tracing along a ray. Returns ``(hit, t)`` with the hit point ``origin + t d``."""
-    o = np.asarray(origin, float)
-    d = np.asarray(direction, float)
-    d = d / np.linalg.norm(d)
-    t = 0.0
-    for _ in range(512):
-        s = float(shape.sdf(o + t * d))
-        if s < tol:
-            return True, t
-        t += max(s, tol)
-        if t > max_distance:
-            break
-    return False, t
-
-
-# ---------------------------------------------------------------------------------------------
-# jitted sliding segments
-
-
-@partial(
-    jax.jit,
-    static_argnames=(
-        "shape",
-        "acquisition",
-        "spacing",
-        "alpha",
-        "max_steps",
-        "normals",
-        "magnitude",
-    ),
-)
-def _greedy_segment(
-    state,
-    p,
-    prev,
-    travel,
-    target,
-    path,
-    count,
-    *,
-    shape,
-    acquisition,
-    spacing,
-    alpha,
-    max_steps,
-    normals="none",
-    magnitude=5.0,
-):
-    """Greedy sliding until ``travel >= target``: one GP update and one eq.-28 step per sample."""
-
-    def cond(c):
-        # stop at the target travel, the step budget, or when blocked for 8 steps in a row
-        return (c[3] < target) & (c[7] < max_steps) & (c[6] < 8)
-
-    def body(c):
-        state, p, prev, travel, path, count, stall, it = c
-        d = greedy_direction(state, p, acquisition, alpha, fallback=prev)
-        dn = jnp.linalg.norm(d)
-        # nothing to follow yet (first contact): any tangent of the estimated surface
-        n = gpis.normal(state, p)
-        axis = jnp.eye(3, dtype=p.dtype)[jnp.argmin(jnp.abs(n))]
-        d = jnp.where(dn > 0, d, tangent_projector(n) @ axis)
-        d = d / jnp.maximum(jnp.linalg.norm(d), 1e-12)
-        p_new = slide_step(shape, state, p, d, spacing)
-        step = jnp.linalg.norm(p_new - p)
-        # samples are taken per distance travelled: a blocked step records nothing
-        moved = step >= 0.5 * spacing
-        state = jax.lax.cond(
-            moved,
-            lambda s: _observe_contact(s, shape, p_new, normals, magnitude),
-            lambda s: s,
-            state,
+def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = variance) -> Policy:
+    """The policy of a strategy name, with its settings from ``cfg``."""
+    if strategy == "greedy":
+        return policies.Greedy(acquisition, plan_resolution=cfg.plan_resolution)
+    if strategy == "global":
+        return policies.GlobalPolicy(
+            acquisition, cfg.t_star, cfg.min_horizon, cfg.plan_resolution, cfg.spacing
         )
-        path = path.at[jnp.minimum(count, path.shape[0] - 1)].set(p_new)
-        stall = jnp.where(moved, 0, stall + 1)
-        return (state, p_new, d, travel + step, path, count + moved, stall, it + 1)
-
-    c = (state, p, prev, travel, path, count, jnp.int32(0), jnp.int32(0))
-    state, p, prev, travel, path, count, _, _ = jax.lax.while_loop(cond, body, c)
-    return state, p, prev, travel, path, count
-
-
-@partial(jax.jit, static_argnames=("shape", "spacing", "max_steps", "normals", "magnitude"))
-def _follow_segment(
-    state,
-    p,
-    waypoints,
-    n_wp,
-    travel,
-    budget,
-    path,
-    count,
-    *,
-    shape,
-    spacing,
-    max_steps,
-    normals="none",
-    magnitude=5.0,
-):
-    """Slide towards successive waypoints (projected into the GP tangent plane), sampling."""
-
-    def cond(c):
-        return (c[2] < n_wp) & (c[3] < budget) & (c[6] < max_steps)
-
-    def body(c):
-        state, p, j, travel, path, count, it = c
-        w = waypoints[jnp.minimum(j, waypoints.shape[0] - 1)]
-        n = gpis.normal(state, p)
-        delta = tangent_projector(n) @ (w - p)
-        dist = jnp.linalg.norm(delta)
-        reached = dist < spacing
-        d = delta / jnp.maximum(dist, 1e-12)
-        p_new = jnp.where(reached, p, slide_step(shape, state, p, d, spacing))
-        step = jnp.linalg.norm(p_new - p)
-        # a sample per `spacing` of travel; a waypoint the probe cannot get closer to (blocked
-        # by the true surface) is skipped
-        moved = step >= 0.5 * spacing
-        state = jax.lax.cond(
-            moved,
-            lambda s: _observe_contact(s, shape, p_new, normals, magnitude),
-            lambda s: s,
-            state,
+    if strategy == "greedy_global":
+        return policies.GreedyGlobal(
+            acquisition, cfg.retarget_ratio, cfg.retarget_distance, cfg.plan_resolution
         )
-        path = path.at[jnp.minimum(count, path.shape[0] - 1)].set(p_new)
-        count = count + moved.astype(count.dtype)
-        advance = reached | ~moved
-        return (state, p_new, j + advance.astype(j.dtype), travel + step, path, count, it + 1)
-
-    c = (state, p, jnp.int32(0), travel, path, count, jnp.int32(0))
-    state, p, _, travel, path, count, _ = jax.lax.while_loop(cond, body, c)
-    return state, p, travel, path, count
+    if strategy == "random_probe":
+        return policies.RandomProbe()
+    if strategy == "active_probe":
+        return policies.ActiveProbe(plan_resolution=cfg.plan_resolution)
+    raise ValueError(f"unknown strategy {strategy!r}; use one of {STRATEGIES}")
 
 
-# ---------------------------------------------------------------------------------------------
+_add_jit = jax.jit(gpis.add)
+_contact_jit = jax.jit(ideal.observe_contact, static_argnums=(1, 3, 4))
+
+
+class _Recorder:
+    """The observer: metrics at the checkpoints, progress output. It never changes the run."""
+
+    def __init__(self, run: _Run):
+        cfg, shape = run.cfg, run.shape
+        self.run = run
+        self.truth = shape.sample_surface(cfg.hausdorff_samples, run.seed)
+        self.truth_normals = np.asarray(shape.normal_batch(jnp.asarray(self.truth)))
+        keys = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
+        self.hist: dict[str, list] = {k: [] for k in keys}
+        self.mesh = None
+        self.next = 0.0
+
+    def _after(self, t: float) -> float:
+        """The checkpoint following travel ``t`` (past the budget when none is left)."""
+        cps, budget = self.run.cfg.checkpoints, self.run.budget
+        if cps is None:
+            return t + self.run.cfg.checkpoint
+        later = [c for c in sorted(cps) if c > t + 1e-9]
+        return later[0] if later else max(budget, t) + 1.0
+
+    def due(self, travel: float) -> bool:
+        return travel + 1e-9 >= self.next
+
+    def record(self, travel: float) -> bool:
+        """Metrics now; True when the run should stop on ``u_threshold``."""
+        if self.hist["travel"] and travel <= self.hist["travel"][-1] + 1e-12:
+            return False  # already recorded at this travel
+        while self.next <= travel + 1e-9:
+            self.next = self._after(self.next)
+        run, cfg = self.run, self.run.cfg
+        mesh = surface.extract_mesh(run.state, run.bounds, cfg.mesh_resolution)
+        if mesh.is_empty:
+            U = H = C = A = math.nan
+        else:
+            U = surface.surface_average(mesh.vertices, mesh.faces, mesh.variance)
+            H = metrics.hausdorff(mesh, self.truth, n_samples=cfg.hausdorff_samples)
+            C = metrics.chamfer(mesh, self.truth, n_samples=cfg.hausdorff_samples)
+            A = metrics.normal_error(run.state, self.truth, self.truth_normals)
+        self.mesh = mesh
+        values = (travel, int(run.state.n), U, H, C, A)
+        for k, v in zip(self.hist, values, strict=True):
+            self.hist[k].append(v)
+        if run.progress:
+            print(
+                f"  [{run.strategy:>13}] travel {travel:5.2f}/{run.budget:.2f} m  "
+                f"n={int(run.state.n):5d}  U={U:.4f}  H={H:.4f} m  "
+                f"({time.perf_counter() - run.t0:5.1f} s)",
+                flush=True,
+            )
+        thr = cfg.u_threshold
+        return thr is not None and np.isfinite(U) and U < thr
 
 
 class _Run:
-    """Book-keeping shared by all strategies: data, metrics at checkpoints, progress output."""
+    """The world of one run: the true shape, the data, the probe, travel and sensing."""
 
-    def __init__(self, shape, strategy, params, cfg, budget, key, progress, acquisition):
+    def __init__(self, shape, strategy, params, cfg, budget, seed, progress):
         self.shape, self.strategy, self.cfg, self.budget = shape, strategy, cfg, budget
-        self.params, self.progress, self.acquisition = params, progress, acquisition
-        self.key = key
+        self.params, self.progress, self.seed = params, progress, seed
+        self.rng = np.random.default_rng(seed)
         self.bounds = shape.bounds(margin=cfg.margin)
-        # capacity for every sample of the whole budget (no growth inside the jitted loop)
         rows = cfg.rows_per_contact
-        n_max = int(budget / cfg.spacing * 1.3) * rows + 400
         if strategy in ("random_probe", "active_probe"):
             per = rows + int(cfg.approach_length / cfg.spacing)
             n_max = int(budget / cfg.lift_cost + 2) * per + 400
-        self.capacity = int(math.ceil(n_max / 128) * 128)
+            self.capacity = int(math.ceil(n_max / 128) * 128)
+        else:
+            self.capacity = ideal.run_capacity(budget, cfg.spacing, rows)
         dtype = jnp.result_type(float)
         self.state = gpis.init(params, self.capacity, 3, dtype, gradients=cfg.normals != "none")
         self.path: list[np.ndarray] = []
         self.contact: list[bool] = []
         self.touches: list[np.ndarray] = []
-        keys = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
-        self.hist = {k: [] for k in keys}
-        self.mesh = None
-        self.next_checkpoint = 0.0
-        self.idle_rounds = 0
         self.t0 = time.perf_counter()
-        self.truth = shape.sample_surface(cfg.hausdorff_samples, key)
-        self.truth_normals = np.asarray(shape.normal_batch(jnp.asarray(self.truth)))
 
     # -- data ---------------------------------------------------------------------------------
     def add_points(self, X, y):
@@ -390,89 +296,104 @@ class _Run:
             else:
                 self.state = self.state._replace(n_rejected=s.n_rejected)
 
-    def approach(self):
-        """Move along the start direction until the first contact; record free space on the way."""
-        cfg, shape = self.cfg, self.shape
-        d = np.asarray(cfg.start_direction, float)
-        d /= np.linalg.norm(d)
-        centre = self.bounds.mean(0) + np.asarray(cfg.start_offset, float)
-        reach = 0.5 * np.linalg.norm(self.bounds[1] - self.bounds[0]) + 0.1
-        origin = centre - reach * d
-        hit, t = ray_cast(shape, origin, d, max_distance=2 * reach)
-        t = t if hit else 2 * reach
-        free = [
-            origin + s * d
-            for s in np.arange(0.0, t, cfg.spacing)
-            if float(shape.sdf(origin + s * d)) > cfg.free_min_distance
-        ]
-        self.add_points(np.array(free).reshape(-1, 3), np.ones(len(free)))
-        if not hit:  # the probe went all the way and found free space only
-            self.log(free, False)
-            return None
-        contact = origin + t * d
-        self.add_points(contact[None], [0.0])
-        self.log(free, False)
-        self.log([contact], True)
-        return contact
-
     def log(self, points, contact: bool):
         self.path.extend(np.asarray(points).reshape(-1, 3))
         self.contact.extend([contact] * len(points))
 
-    # -- metrics ------------------------------------------------------------------------------
-    def record(self, travel: float, force: bool = False) -> bool:
-        """Metrics at a checkpoint; returns True when the run should stop on ``u_threshold``."""
-        final = travel >= self.budget - 1e-9
-        if not (force or final) and travel + 1e-9 < self.next_checkpoint:
-            return False
-        if self.hist["travel"] and travel <= self.hist["travel"][-1] + 1e-12:
-            return False  # already recorded at this travel
-        while self.next_checkpoint <= travel + 1e-9:
-            self.next_checkpoint = self._after(self.next_checkpoint)
-        mesh = surface.extract_mesh(self.state, self.bounds, self.cfg.mesh_resolution)
-        if mesh.is_empty:
-            U = H = C = A = math.nan
-        else:
-            U = surface.surface_average(mesh.vertices, mesh.faces, mesh.variance)
-            H = metrics.hausdorff(mesh, self.truth, n_samples=self.cfg.hausdorff_samples)
-            C = metrics.chamfer(mesh, self.truth, n_samples=self.cfg.hausdorff_samples)
-            A = metrics.normal_error(self.state, self.truth, self.truth_normals)
-        self.mesh = mesh
-        for k, v in zip(self.hist, (travel, int(self.state.n), U, H, C, A), strict=True):
-            self.hist[k].append(v)
-        if self.progress:
-            print(
-                f"  [{self.strategy:>13}] travel {travel:5.2f}/{self.budget:.2f} m  "
-                f"n={int(self.state.n):5d}  U={U:.4f}  H={H:.4f} m  "
-                f"({time.perf_counter() - self.t0:5.1f} s)",
-                flush=True,
+    def approach(self):
+        """Move along the start direction until the first contact; record free space on the way."""
+        cfg, shape = self.cfg, self.shape
+        dtype = self.state.dtype
+        origin, d, reach = ideal.start_ray(
+            shape,
+            jnp.asarray(cfg.start_direction, dtype),
+            jnp.asarray(cfg.start_offset, dtype),
+            cfg.margin,
+        )
+        n_free = int(math.ceil(2 * float(reach) / cfg.spacing)) + 1
+        hit, contact, free, ok = _approach_jit(
+            origin,
+            d,
+            reach,
+            jnp.asarray(cfg.spacing, dtype),
+            cfg.free_min_distance,
+            shape=shape,
+            n_max=n_free,
+        )
+        free = np.asarray(free)[np.asarray(ok)]
+        self.add_points(free, np.ones(len(free)))
+        self.log(free, False)
+        if not bool(hit):  # the probe went all the way and found free space only
+            return None
+        contact = np.asarray(contact)
+        self.add_points(contact[None], [0.0])
+        self.log([contact], True)
+        return contact
+
+    # -- executing plans ----------------------------------------------------------------------
+    def slide(self, plan: Plan, slide: ideal.Slide, until: float) -> ideal.Slide:
+        """Execute a GREEDY or PATH plan until ``travel >= until`` (or the plan is done)."""
+        cfg = self.cfg
+        dtype = self.state.dtype
+        kw = dict(shape=self.shape, normals=cfg.normals, magnitude=cfg.normal_magnitude)
+        togo = until - float(slide.travel)
+        if plan.kind == PlanKind.GREEDY:
+            steps = _bucket(int(math.ceil(togo / cfg.spacing * 4)) + 8)
+            slide, buf, count = ideal.greedy_slide(
+                slide,
+                jnp.asarray(until, dtype),
+                jnp.asarray(cfg.alpha, dtype),
+                jnp.asarray(cfg.spacing, dtype),
+                acquisition=plan.acquisition,
+                max_steps=steps,
+                **kw,
             )
-        thr = self.cfg.u_threshold
-        return thr is not None and np.isfinite(U) and U < thr
+        else:
+            pts = plan.waypoints[:_MAX_WAYPOINTS]
+            wp = np.zeros((_MAX_WAYPOINTS, 3))
+            wp[: len(pts)] = pts
+            rest = np.vstack([np.asarray(slide.p)[None], pts[int(slide.waypoint) :]])
+            length = float(np.linalg.norm(np.diff(rest, axis=0), axis=1).sum())
+            steps = _bucket(int(3 * min(length, togo) / cfg.spacing) + len(pts) + 8)
+            slide, buf, count = ideal.path_slide(
+                slide,
+                jnp.asarray(wp, dtype),
+                jnp.int32(len(pts)),
+                jnp.asarray(until, dtype),
+                jnp.asarray(cfg.spacing, dtype),
+                max_steps=steps,
+                **kw,
+            )
+        self.state = slide.state
+        self.log(np.asarray(buf[: int(count)]), True)
+        return slide
 
-    def stalled(self, before: float, travel: float) -> bool:
-        """Count an outer round of a strategy loop; True after ``_MAX_IDLE_ROUNDS`` rounds in a
-        row without travel (neither the greedy step nor a re-plan moves the probe, e.g. at the
-        maximum of a normal-finding acquisition): the loop then stops instead of spinning."""
-        self.idle_rounds = self.idle_rounds + 1 if travel <= before + 1e-6 else 0
-        if self.idle_rounds < _MAX_IDLE_ROUNDS:
-            return False
-        self.record(travel, force=True)
-        return True
+    def touch(self, plan: Plan, p: np.ndarray, travel: float) -> tuple[np.ndarray, float]:
+        """Execute a TOUCH plan: lift off, move, touch down; returns the contact and travel."""
+        cfg, shape = self.cfg, self.shape
+        if plan.target is None:
+            target = shape.sample_surface(1, int(self.rng.integers(1 << 31)))[0]
+        else:
+            v, n = plan.target, plan.normal
+            hit, t = ray_cast(shape, v + 0.2 * n, -n, max_distance=0.6)
+            target = (
+                v + (0.2 - t) * n if hit else np.asarray(project_to_surface(shape, jnp.asarray(v)))
+            )
+        n_true = np.asarray(shape.normal(jnp.asarray(target)))
+        n_free = int(round((cfg.approach_length - cfg.free_min_distance) / cfg.spacing)) + 1
+        offsets = np.linspace(cfg.approach_length, cfg.free_min_distance, n_free)
+        free = target[None] + offsets[:, None] * n_true[None]
+        travel += float(np.linalg.norm(target - p)) + cfg.lift_cost
+        self.add_points(free, np.ones(len(free)))
+        self.add_points(target[None], [0.0])
+        self.touches.append(target)
+        self.log(free, False)
+        self.log([target], True)
+        return target, travel
 
-    def _after(self, t: float) -> float:
-        """The checkpoint following travel ``t`` (the budget when none is left)."""
-        cps = self.cfg.checkpoints
-        if cps is None:
-            return t + self.cfg.checkpoint
-        later = [c for c in sorted(cps) if c > t + 1e-9]
-        return later[0] if later else max(self.budget, t) + 1.0
-
-    def plan_mesh(self):
-        return surface.extract_mesh(self.state, self.bounds, self.cfg.plan_resolution)
-
-    def result(self, status: str, message: str = "") -> ExploreResult:
-        h = {k: np.asarray(v, float) for k, v in self.hist.items()}
+    def result(self, rec: _Recorder | None, status: str, message: str = "") -> ExploreResult:
+        hist = rec.hist if rec is not None else {k: [] for k in _HIST_KEYS}
+        h = {k: np.asarray(v, float) for k, v in hist.items()}
         return ExploreResult(
             strategy=self.strategy,
             status=status,
@@ -485,44 +406,18 @@ class _Run:
             path=np.array(self.path).reshape(-1, 3),
             in_contact=np.array(self.contact, bool),
             touches=np.array(self.touches).reshape(-1, 3),
-            mesh=self.mesh,
+            mesh=rec.mesh if rec is not None else None,
             seconds=time.perf_counter() - self.t0,
             message=message,
             normal_error=h["normal_error"],
         )
 
 
-#: public name of the jitted greedy sliding segment (pure; vmappable over start points, see
-#: docs/sweeps.md)
-greedy_segment = _greedy_segment
-
-_add_jit = jax.jit(gpis._add_impl)
-_contact_jit = jax.jit(_observe_contact, static_argnums=(1, 3, 4))
-
-
-def _slide_greedy(run: _Run, p, travel, until, prev):
-    cfg = run.cfg
-    dtype = run.state.dtype
-    max_steps = _bucket(int(math.ceil((until - travel) / cfg.spacing * 4)) + 8)
-    state, p, prev, travel, buf, count = _greedy_segment(
-        run.state,
-        jnp.asarray(p, dtype),
-        jnp.asarray(prev, dtype),
-        jnp.asarray(travel, dtype),
-        jnp.asarray(until, dtype),
-        jnp.zeros((max_steps + 1, 3), dtype),
-        jnp.int32(0),
-        shape=run.shape,
-        acquisition=run.acquisition,
-        spacing=cfg.spacing,
-        alpha=cfg.alpha,
-        max_steps=max_steps,
-        normals=cfg.normals,
-        magnitude=cfg.normal_magnitude,
-    )
-    run.state = state
-    run.log(np.asarray(buf[: int(count)]), True)
-    return np.asarray(p), float(travel), np.asarray(prev)
+_HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
+_approach_jit = jax.jit(
+    lambda o, d, r, sp, fm, *, shape, n_max: ideal.approach(shape, o, d, r, sp, fm, n_max),
+    static_argnames=("shape", "n_max"),
+)
 
 
 def _bucket(k: int) -> int:
@@ -530,130 +425,55 @@ def _bucket(k: int) -> int:
     return 1 << max(4, int(k - 1).bit_length())
 
 
-def _slide_path(run: _Run, p, travel, points, budget):
-    cfg = run.cfg
-    dtype = run.state.dtype
-    pts = np.asarray(points)[:_MAX_WAYPOINTS]
-    wp = np.zeros((_MAX_WAYPOINTS, 3))
-    wp[: len(pts)] = pts
-    length = float(np.linalg.norm(np.diff(np.vstack([p, pts]), axis=0), axis=1).sum())
-    max_steps = _bucket(int(3 * length / cfg.spacing) + len(pts) + 8)
-    state, p, travel, buf, count = _follow_segment(
-        run.state,
-        jnp.asarray(p, dtype),
-        jnp.asarray(wp, dtype),
-        jnp.int32(len(pts)),
-        jnp.asarray(travel, dtype),
-        jnp.asarray(budget, dtype),
-        jnp.zeros((max_steps + 1, 3), dtype),
-        jnp.int32(0),
-        shape=run.shape,
-        spacing=cfg.spacing,
-        max_steps=max_steps,
-        normals=cfg.normals,
-        magnitude=cfg.normal_magnitude,
-    )
-    run.state = state
-    run.log(np.asarray(buf[: int(count)]), True)
-    return np.asarray(p), float(travel)
-
-
-_MAX_IDLE_ROUNDS = 3  # outer rounds without travel before a run gives up ("stalled")
-
-
-def _explore_greedy(run: _Run, p, retarget: bool):
-    cfg, travel = run.cfg, 0.0
-    prev = np.zeros(3)
+def drive(run: _Run, rec: _Recorder, policy: Policy, p: np.ndarray) -> str:
+    """Ask ``policy`` for plans and execute them until the budget is spent; metrics are taken
+    by ``rec`` at its checkpoints (splitting a plan there without changing it)."""
+    pstate = policy.init(run.seed)
+    travel, stalled, idle = 0.0, False, 0
+    slide = ideal.Slide.start(run.state, p)
+    last_kind = None
     while travel < run.budget - 1e-9:
+        obs = Observation(run.state, np.asarray(p), travel, stalled, run.bounds)
+        plan, pstate = policy.plan(pstate, obs)
         start = travel
-        until = min(run.next_checkpoint, run.budget)
-        if retarget:
-            until = min(until, travel + cfg.checkpoint)
-        p, travel_new, prev = _slide_greedy(run, p, travel, until, prev)
-        stuck = travel_new <= travel + 1e-6
-        travel = travel_new
-        if run.record(travel):
-            return "threshold"
-        if retarget or stuck:
-            # a local maximum of the acquisition (or a weak gradient): re-target globally to the
-            # mesh vertex of largest acquisition
-            mesh = run.plan_mesh()
-            if not mesh.is_empty:
-                v_here = float(gpis.variance(run.state, jnp.asarray(p, run.state.dtype)))
-                if stuck or v_here < cfg.retarget_ratio * float(mesh.variance.max()):
-                    plan = global_path(run.state, p, mesh, run.acquisition)
-                    p, travel = _slide_path(run, p, travel, plan.points, run.budget)
-                    prev = np.zeros(3)
-                    if run.record(travel):
-                        return "threshold"
-        if run.stalled(start, travel):
-            return "stalled"
-    return "ok"
-
-
-def _explore_global(run: _Run, p):
-    cfg, travel = run.cfg, 0.0
-    while travel < run.budget - 1e-9:
-        before = travel
-        mesh = run.plan_mesh()
-        if not mesh.is_empty:
-            plan = global_path(run.state, p, mesh, run.acquisition)
-            pts = truncate_path(plan.points, cfg.t_star, cfg.min_horizon)
-            if len(pts) < 2 and plan.length < cfg.spacing:
-                pts = plan.points
-            p, travel = _slide_path(run, p, travel, pts, min(run.budget, run.next_checkpoint))
-        if travel <= before + 1e-6:
-            # no mesh on the planning grid yet, or the plan led nowhere: a greedy stretch
-            p, travel, _ = _slide_greedy(
-                run, p, travel, min(travel + cfg.min_horizon, run.budget), np.zeros(3)
-            )
-        if run.record(travel):
-            return "threshold"
-        if run.stalled(before, travel):
-            return "stalled"
-    return "ok"
-
-
-def _explore_probe(run: _Run, p, active: bool, rng: np.random.Generator):
-    cfg, shape, travel = run.cfg, run.shape, 0.0
-    n_free = int(round((cfg.approach_length - cfg.free_min_distance) / cfg.spacing)) + 1
-    while travel < run.budget - 1e-9:
-        if active:
-            mesh = run.plan_mesh()
-            if mesh.is_empty:
-                target = shape.sample_surface(1, int(rng.integers(1 << 31)))[0]
-            else:
-                k = int(np.argmax(mesh.variance))
-                v, n = mesh.vertices[k].astype(float), mesh.normals[k].astype(float)
-                hit, t = ray_cast(shape, v + 0.2 * n, -n, max_distance=0.6)
-                target = (
-                    v + (0.2 - t) * n
-                    if hit
-                    else np.asarray(project_to_surface(shape, jnp.asarray(v)))
-                )
+        if plan.kind == PlanKind.TOUCH:
+            p, travel = run.touch(plan, np.asarray(p), travel)
+            slide = ideal.Slide.start(run.state, p, travel=travel)
+            if rec.due(travel) or travel >= run.budget - 1e-9:
+                if rec.record(travel):
+                    return "threshold"
         else:
-            target = shape.sample_surface(1, int(rng.integers(1 << 31)))[0]
-        n_true = np.asarray(shape.normal(jnp.asarray(target)))
-        free = (
-            target[None]
-            + np.linspace(cfg.approach_length, cfg.free_min_distance, n_free)[:, None]
-            * n_true[None]
-        )
-        travel += float(np.linalg.norm(target - p)) + cfg.lift_cost
-        run.add_points(free, np.ones(len(free)))
-        run.add_points(target[None], [0.0])
-        run.touches.append(target)
-        run.log(free, False)
-        run.log([target], True)
-        p = target
-        if run.record(travel):
-            return "threshold"
+            # a new plan: the greedy fallback direction restarts after a path
+            prev = None if last_kind == PlanKind.PATH else slide.prev
+            slide = ideal.Slide.start(run.state, p, prev=prev, travel=travel)
+            end = min(travel + plan.replan_after, run.budget)
+            while True:
+                before = travel
+                slide = run.slide(plan, slide, min(end, rec.next, run.budget))
+                travel, p = float(slide.travel), np.asarray(slide.p)
+                if rec.due(travel) or travel >= run.budget - 1e-9:
+                    if rec.record(travel):
+                        return "threshold"
+                done = (
+                    travel >= end - 1e-9
+                    or int(slide.blocked) >= ideal.BLOCKED_LIMIT
+                    or (plan.kind == PlanKind.PATH and int(slide.waypoint) >= len(plan.waypoints))
+                    or travel <= before + 1e-12  # a segment that went nowhere ends its plan
+                )
+                if done or float(slide.travel) >= run.budget - 1e-9:
+                    break
+        last_kind = plan.kind
+        stalled = travel <= start + 1e-6
+        idle = idle + 1 if stalled else 0
+        if idle >= _MAX_IDLE_PLANS:
+            rec.record(travel)
+            return "stalled"
     return "ok"
 
 
 def explore(
     shape: Shape,
-    strategy: str = "greedy",
+    strategy: str | Policy = "greedy",
     budget: float = 4.0,
     params: GPISParams | None = None,
     key: Any = None,
@@ -667,7 +487,7 @@ def explore(
     Args:
         shape: the true object (:mod:`jaxgpis.shapes`).
         strategy: one of ``"greedy"``, ``"global"``, ``"random_probe"``, ``"active_probe"``,
-            ``"greedy_global"``.
+            ``"greedy_global"``, or any policy object (:mod:`jaxgpis.strategies.policies`).
         budget: travel length (m) after the first contact.
         params: GPIS hyperparameters (the paper's by default).
         key: ``jax.random`` key or int seed (random probing, metric sampling).
@@ -680,32 +500,70 @@ def explore(
         An :class:`ExploreResult`; ``status == "no_contact"`` (with empty histories and a message)
         if the start ray never meets the object.
     """
-    if strategy not in STRATEGIES:
+    if isinstance(strategy, str) and strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; use one of {STRATEGIES}")
     if not (budget > 0 and math.isfinite(budget)):
         raise ValueError(f"budget must be a positive number of metres, got {budget}")
     cfg = dataclasses.replace(config or ExploreConfig(), **overrides)
     params = params or GPISParams()
+    policy = make_policy(strategy, cfg, acquisition) if isinstance(strategy, str) else strategy
+    name = getattr(policy, "name", type(policy).__name__)
     seed = (
         key
         if isinstance(key, int)
         else (0 if key is None else int(jax.random.randint(key, (), 0, 2**31 - 1)))
     )
-    rng = np.random.default_rng(seed)
-    run = _Run(shape, strategy, params, cfg, float(budget), seed, progress, acquisition)
+    run = _Run(shape, name, params, cfg, float(budget), seed, progress)
     p = run.approach()
     if p is None:
         return run.result(
+            None,
             "no_contact",
             "the start ray along start_direction never meets the object: no contact within reach",
         )
-    run.record(0.0, force=True)
-    if strategy == "greedy":
-        status = _explore_greedy(run, p, retarget=False)
-    elif strategy == "greedy_global":
-        status = _explore_greedy(run, p, retarget=True)
-    elif strategy == "global":
-        status = _explore_global(run, p)
-    else:
-        status = _explore_probe(run, p, strategy == "active_probe", rng)
-    return run.result(status)
+    rec = _Recorder(run)
+    rec.record(0.0)
+    status = drive(run, rec, policy, p)
+    return run.result(rec, status)
+
+
+def greedy_segment(
+    state,
+    p,
+    prev,
+    travel,
+    target,
+    path,
+    count,
+    *,
+    shape,
+    acquisition,
+    spacing,
+    alpha,
+    max_steps,
+    normals="none",
+    magnitude=5.0,
+):
+    """Greedy sliding until ``travel >= target`` (the round-1 signature, kept for callers;
+    new code uses :func:`jaxgpis.sim.ideal.greedy_slide` or :func:`greedy_run`).
+
+    Returns ``(state, p, prev, travel, path, count)`` with the samples appended to ``path``.
+    """
+    slide = ideal.Slide(
+        state, p, prev, jnp.asarray(travel, state.dtype), jnp.int32(0), jnp.int32(0)
+    )
+    slide, buf, n = ideal.greedy_slide(
+        slide,
+        target,
+        alpha,
+        spacing,
+        shape=shape,
+        acquisition=acquisition,
+        max_steps=max_steps,
+        normals=normals,
+        magnitude=magnitude,
+    )
+    idx = jnp.minimum(count + jnp.arange(buf.shape[0]), path.shape[0] - 1)
+    keep = jnp.arange(buf.shape[0]) < n
+    path = path.at[idx].set(jnp.where(keep[:, None], buf, path[idx]))
+    return slide.state, slide.p, slide.prev, slide.travel, path, count + n

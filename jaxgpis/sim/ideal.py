@@ -1,0 +1,472 @@
+"""The idealised world (paper sec. VII-A): the true object, contact and sensing, without physics.
+
+The probe moves along a plan's reference and is projected back onto the true surface through
+its signed distance function -- the ideal of what the compliant controller does. Everything here
+is a pure JAX function of the world (the :class:`~jaxgpis.shapes.Shape`, static) and numbers:
+
+* :func:`slide_step`, :func:`project_to_surface`, :func:`approach` -- the geometry;
+* :func:`greedy_slide` and :func:`path_slide` -- jitted sliding segments executing a
+  ``GREEDY`` or ``PATH`` plan (:mod:`jaxgpis.strategies.policies`) one tactile sample per
+  ``spacing`` of travel; both take and return a :class:`Slide` carry, so a segment split in two
+  (e.g. at a metric checkpoint) continues exactly where it stopped;
+* :func:`greedy_run` -- a whole greedy exploration (approach, first contact, sliding) as one pure
+  function of its numeric settings, so ``jax.vmap`` sweeps explorations over step length,
+  length scale, noise and start direction in one call.
+
+The host-side driver that asks a policy for plans and observes metrics is
+:func:`jaxgpis.sim.kinematic.explore`.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgpis import gpis
+from jaxgpis.acquisition import Acquisition, variance
+from jaxgpis.gpis import GPISParams, GPISState
+from jaxgpis.numerics import is_concrete
+from jaxgpis.shapes import Shape
+from jaxgpis.strategies.policies import greedy_reference, path_reference
+
+__all__ = [
+    "BLOCKED_LIMIT",
+    "GreedyRun",
+    "Slide",
+    "approach",
+    "greedy_run",
+    "greedy_slide",
+    "observe_contact",
+    "path_slide",
+    "project_to_surface",
+    "ray_cast",
+    "run_capacity",
+    "slide_step",
+    "start_ray",
+]
+
+#: blocked steps in a row after which a sliding segment gives up (its plan is done)
+BLOCKED_LIMIT = 8
+
+
+def project_to_surface(shape: Shape, q: jax.Array, iters: int = 4) -> jax.Array:
+    """Closest-point projection onto the zero level set of the true SDF (Newton steps)."""
+
+    def body(_, p):
+        g = jax.grad(shape.sdf)(p)
+        g = g / jnp.maximum(jnp.linalg.norm(g), 1e-12)
+        return p - shape.sdf(p) * g
+
+    return jax.lax.fori_loop(0, iters, body, q)
+
+
+def slide_step(
+    shape: Shape, state: GPISState, p: jax.Array, d: jax.Array, step, iters: int = 24
+) -> jax.Array:
+    """One ideal sliding step: move ``step`` along the unit tangent ``d``, then along the GP's
+    inward normal until contact (what the normal-velocity task of eq. 11 does), so the probe
+    wraps around convex edges instead of sticking to them; a final closest-point projection puts
+    it exactly on the true surface. If that lands more than 1.5 steps away (a poor early normal),
+    the closest-point projection of the stepped point is used instead."""
+    q = p + step * d
+    n = gpis.normal(state, q)
+    n_true = jax.grad(shape.sdf)(q)
+    n = jnp.where(jnp.linalg.norm(n) > 0.5, n, n_true / jnp.maximum(jnp.linalg.norm(n_true), 1e-12))
+    along = project_to_surface(
+        shape, jax.lax.fori_loop(0, iters, lambda _, x: x - shape.sdf(x) * n, q)
+    )
+    closest = project_to_surface(shape, q)
+    # a poor early normal can send the ray far across the object: keep steps local
+    return jnp.where(jnp.linalg.norm(along - p) <= 1.5 * step, along, closest)
+
+
+def ray_cast(shape: Shape, origin, direction, max_distance: float = 3.0, tol: float = 1e-6):
+    """Sphere tracing along a ray (host side). Returns ``(hit, t)``, the hit point
+    ``origin + t d``."""
+    hit, t = _trace(shape, jnp.asarray(origin, float), jnp.asarray(direction, float), max_distance)
+    return bool(hit), float(t)
+
+
+def _trace(shape: Shape, o, d, max_distance, tol: float = 1e-6, iters: int = 512):
+    d = d / jnp.linalg.norm(d)
+
+    def cond(c):
+        t, i, hit = c
+        return (~hit) & (i < iters) & (t <= max_distance)
+
+    def body(c):
+        t, i, _ = c
+        s = shape.sdf(o + t * d)
+        hit = s < tol
+        return jnp.where(hit, t, t + jnp.maximum(s, tol)), i + 1, hit
+
+    t, _, hit = jax.lax.while_loop(cond, body, (jnp.zeros((), o.dtype), 0, jnp.asarray(False)))
+    return hit, t
+
+
+def observe_contact(state: GPISState, shape: Shape, p, normals: str, magnitude: float):
+    """Record a contact at ``p`` (value 0) and, if the sensor gives them, its normal
+    (``normals``: ``"none"``, ``"tangent"`` or ``"gradient"``, see :func:`jaxgpis.add_normal`;
+    the idealised sensor reads the true shape's normal)."""
+    zero = jnp.zeros((), p.dtype)
+    if normals == "none":
+        return gpis.add(state, p, zero)
+    n = shape.normal(p)
+    mag = None if normals == "tangent" else magnitude
+    return gpis.add_normal(state, p, n, magnitude=mag, value=zero)
+
+
+def start_ray(shape: Shape, direction, offset, margin: float):
+    """``(origin, unit direction, reach)`` of the approach: the probe starts outside the
+    object's bounds (plus ``margin``) and moves along ``direction`` through the bounds' centre
+    shifted by ``offset``."""
+    bounds = jnp.asarray(shape.bounds(margin=margin))
+    d = jnp.asarray(direction)
+    d = d / jnp.linalg.norm(d)
+    centre = bounds.mean(0) + jnp.asarray(offset, d.dtype)
+    reach = 0.5 * jnp.linalg.norm(bounds[1] - bounds[0]) + 0.1
+    return centre - reach * d, d, reach
+
+
+def approach(shape: Shape, origin, d, reach, spacing, free_min_distance, n_max: int):
+    """Move along the start ray until the first contact (pure, jittable).
+
+    Returns:
+        ``(hit, contact, free, free_ok)``: whether the ray met the object within ``2 reach``,
+        the ``(3,)`` contact point, ``(n_max, 3)`` free-space samples every ``spacing`` along the
+        way and the ``(n_max,)`` mask of those recorded (before the contact and farther than
+        ``free_min_distance`` from the surface).
+    """
+    hit, t = _trace(shape, origin, d, 2 * reach)
+    t = jnp.where(hit, t, 2 * reach)
+    s = jnp.arange(n_max, dtype=origin.dtype) * spacing
+    free = origin[None] + s[:, None] * d[None]
+    ok = (s < t) & (jax.vmap(shape.sdf)(free) > free_min_distance)
+    return hit, origin + t * d, free, ok
+
+
+class Slide(NamedTuple):
+    """The carry of a sliding segment: everything a split segment needs to continue exactly.
+
+    Attributes:
+        state: the GPIS state.
+        p: ``(3,)`` probe position (on the true surface).
+        prev: ``(3,)`` previous step direction (the greedy fallback).
+        travel: travel so far (m).
+        blocked: steps in a row that could not move the probe.
+        waypoint: index of the next waypoint (path segments).
+    """
+
+    state: GPISState
+    p: jax.Array
+    prev: jax.Array
+    travel: jax.Array
+    blocked: jax.Array
+    waypoint: jax.Array
+
+    @classmethod
+    def start(cls, state: GPISState, p, prev=None, travel=0.0) -> Slide:
+        p = jnp.asarray(p, state.dtype)
+        prev = jnp.zeros(3, state.dtype) if prev is None else jnp.asarray(prev, state.dtype)
+        zero = jnp.zeros((), jnp.int32)
+        return cls(state, p, prev, jnp.asarray(travel, state.dtype), zero, zero)
+
+
+class _Loop(NamedTuple):
+    slide: Slide
+    path: jax.Array  # (max_steps + 1, 3) contact samples of this call
+    count: jax.Array  # samples written
+    steps: jax.Array  # iterations of this call
+
+
+def _advance(loop: _Loop, shape, p_new, d, spacing, normals, magnitude, waypoint=None) -> _Loop:
+    """Take the step to ``p_new``; record a contact sample if the probe moved (samples are
+    taken per distance travelled: a blocked step records nothing)."""
+    sl = loop.slide
+    step = jnp.linalg.norm(p_new - sl.p)
+    moved = step >= 0.5 * spacing
+    state = jax.lax.cond(
+        moved,
+        lambda s: observe_contact(s, shape, p_new, normals, magnitude),
+        lambda s: s,
+        sl.state,
+    )
+    path = loop.path.at[jnp.minimum(loop.count, loop.path.shape[0] - 1)].set(p_new)
+    blocked = jnp.where(moved, 0, sl.blocked + 1)
+    wp = sl.waypoint if waypoint is None else waypoint
+    sl = Slide(state, p_new, d, sl.travel + step, blocked, wp)
+    return _Loop(sl, path, loop.count + moved.astype(jnp.int32), loop.steps + 1)
+
+
+@partial(
+    jax.jit,
+    static_argnames=("shape", "acquisition", "max_steps", "normals", "magnitude"),
+)
+def greedy_slide(
+    slide: Slide,
+    until,
+    alpha,
+    spacing,
+    *,
+    shape: Shape,
+    acquisition: Acquisition = variance,
+    max_steps: int,
+    normals: str = "none",
+    magnitude: float = 5.0,
+) -> tuple[Slide, jax.Array, jax.Array]:
+    """Greedy sliding (eq. 28) until ``travel >= until``, ``max_steps`` iterations, or
+    :data:`BLOCKED_LIMIT` blocked steps in a row: one GP update and one step per sample.
+
+    Returns:
+        ``(slide, path, count)``: the carry, the ``(max_steps + 1, 3)`` contact samples of this
+        call and how many were written.
+    """
+
+    def cond(c: _Loop):
+        return (c.slide.travel < until) & (c.steps < max_steps) & (c.slide.blocked < BLOCKED_LIMIT)
+
+    def body(c: _Loop):
+        sl = c.slide
+        d = greedy_reference(sl.state, sl.p, sl.prev, acquisition, alpha)
+        p_new = slide_step(shape, sl.state, sl.p, d, spacing)
+        return _advance(c, shape, p_new, d, spacing, normals, magnitude)
+
+    dtype = slide.state.dtype
+    c = _Loop(slide, jnp.zeros((max_steps + 1, 3), dtype), jnp.int32(0), jnp.int32(0))
+    c = jax.lax.while_loop(cond, body, c)
+    return c.slide, c.path, c.count
+
+
+@partial(jax.jit, static_argnames=("shape", "max_steps", "normals", "magnitude"))
+def path_slide(
+    slide: Slide,
+    waypoints,
+    n_waypoints,
+    until,
+    spacing,
+    *,
+    shape: Shape,
+    max_steps: int,
+    normals: str = "none",
+    magnitude: float = 5.0,
+) -> tuple[Slide, jax.Array, jax.Array]:
+    """Slide towards successive waypoints (projected into the GP tangent plane) until all
+    ``n_waypoints`` are reached, ``travel >= until`` or ``max_steps`` iterations. A waypoint
+    the probe cannot get closer to (blocked by the true surface) is skipped.
+
+    Returns:
+        ``(slide, path, count)`` as :func:`greedy_slide`; ``slide.waypoint`` is the next one.
+    """
+
+    def cond(c: _Loop):
+        return (c.slide.waypoint < n_waypoints) & (c.slide.travel < until) & (c.steps < max_steps)
+
+    def body(c: _Loop):
+        sl = c.slide
+        w = waypoints[jnp.minimum(sl.waypoint, waypoints.shape[0] - 1)]
+        d, dist = path_reference(sl.state, sl.p, w)
+        reached = dist < spacing
+        p_new = jnp.where(reached, sl.p, slide_step(shape, sl.state, sl.p, d, spacing))
+        moved = jnp.linalg.norm(p_new - sl.p) >= 0.5 * spacing
+        nxt = sl.waypoint + (reached | ~moved).astype(sl.waypoint.dtype)
+        out = _advance(c, shape, p_new, d, spacing, normals, magnitude, waypoint=nxt)
+        # reaching a waypoint is not a blocked step
+        blocked = jnp.where(reached, sl.blocked, out.slide.blocked)
+        return out._replace(slide=out.slide._replace(blocked=blocked, prev=sl.prev))
+
+    dtype = slide.state.dtype
+    c = _Loop(slide, jnp.zeros((max_steps + 1, 3), dtype), jnp.int32(0), jnp.int32(0))
+    c = jax.lax.while_loop(cond, body, c)
+    return c.slide, c.path, c.count
+
+
+# ---------------------------------------------------------------------------------------------
+# a whole greedy exploration as one pure function
+
+
+def run_capacity(budget: float, spacing: float, rows_per_contact: int = 1) -> int:
+    """Buffer capacity for every sample of a run of ``budget`` metres (no growth inside jit)."""
+    n_max = int(budget / spacing * 1.3) * rows_per_contact + 400
+    return int(math.ceil(n_max / 128) * 128)
+
+
+class GreedyRun(NamedTuple):
+    """Outcome of :func:`greedy_run` (a pytree; batched under ``vmap``).
+
+    Attributes:
+        state: the final GPIS state.
+        position: ``(3,)`` final probe position.
+        travel: travel after the first contact (m).
+        path: ``(max_steps + 1, 3)`` contact samples (first ``n_path`` valid).
+        n_path: number of contact samples after the first contact.
+        contact: whether the approach met the object.
+        stalled: whether sliding stopped before the budget (blocked, or ``max_steps`` reached).
+    """
+
+    state: GPISState
+    position: jax.Array
+    travel: jax.Array
+    path: jax.Array
+    n_path: jax.Array
+    contact: jax.Array
+    stalled: jax.Array
+
+
+@partial(
+    jax.jit,
+    static_argnames=(
+        "shape",
+        "capacity",
+        "max_steps",
+        "n_free",
+        "acquisition",
+        "normals",
+        "magnitude",
+        "margin",
+    ),
+)
+def _greedy_run(
+    params,
+    direction,
+    offset,
+    budget,
+    alpha,
+    spacing,
+    free_min_distance,
+    *,
+    shape,
+    capacity,
+    max_steps,
+    n_free,
+    acquisition,
+    normals,
+    magnitude,
+    margin,
+):
+    dtype = jnp.result_type(direction)
+    state = gpis.init(params, capacity, 3, dtype, gradients=normals != "none")
+    origin, d, reach = start_ray(shape, direction, offset, margin)
+    hit, contact, free, ok = approach(shape, origin, d, reach, spacing, free_min_distance, n_free)
+    one = jnp.ones((), dtype)
+
+    def add_free(i, s):
+        return jax.lax.cond(ok[i], lambda s: gpis.add(s, free[i], one), lambda s: s, s)
+
+    state = jax.lax.fori_loop(0, n_free, add_free, state)
+    state = jax.lax.cond(
+        hit, lambda s: observe_contact(s, shape, contact, normals, magnitude), lambda s: s, state
+    )
+    slide = Slide.start(state, contact)
+    until = jnp.where(hit, budget, 0.0)
+    slide, path, count = greedy_slide(
+        slide,
+        until,
+        alpha,
+        spacing,
+        shape=shape,
+        acquisition=acquisition,
+        max_steps=max_steps,
+        normals=normals,
+        magnitude=magnitude,
+    )
+    stalled = hit & (slide.travel < budget)
+    return GreedyRun(slide.state, slide.p, slide.travel, path, count, hit, stalled)
+
+
+def greedy_run(
+    shape: Shape,
+    params: GPISParams | None = None,
+    start_direction=(-1.0, 0.0, -0.3),
+    *,
+    budget=4.0,
+    alpha=0.04,
+    spacing=0.01,
+    start_offset=(0.0, 0.0, 0.0),
+    free_min_distance=0.03,
+    margin: float = 0.2,
+    normals: str = "none",
+    normal_magnitude: float = 5.0,
+    acquisition: Acquisition = variance,
+    capacity: int | None = None,
+    max_steps: int | None = None,
+    dtype=None,
+) -> GreedyRun:
+    """A whole greedy exploration (approach, first contact, eq.-28 sliding) as a pure function.
+
+    The same world and the same sliding step as :func:`jaxgpis.sim.kinematic.explore` with
+    ``strategy="greedy"``, without the host-side parts (metrics, and the global re-target when
+    greedy stalls: here a stall ends the run and sets ``stalled``). Every numeric argument may be
+    traced, so ``jax.vmap`` sweeps whole explorations::
+
+        ls = jnp.array([0.1, 0.2, 0.3])
+        runs = jax.vmap(lambda l, a: greedy_run(box, GPISParams(length_scale=l), budget=1.0,
+                                                alpha=a))(ls, jnp.array([0.02, 0.04, 0.06]))
+        runs.travel, runs.state.n      # (3,) each
+
+    Args:
+        shape: the true object (static).
+        params: GPIS hyperparameters (the paper's by default; traceable leaves).
+        start_direction: ``(3,)`` direction in which the object lies (traceable).
+        budget: travel after the first contact (m).
+        alpha: greedy step length (eq. 28).
+        spacing: travel between tactile samples (m).
+        start_offset: ``(3,)`` lateral offset of the start ray (m).
+        free_min_distance: free-space samples only this far from the surface (m).
+        margin: the approach starts outside the bounds plus this margin (m; static).
+        normals: ``"none"``, ``"tangent"`` or ``"gradient"`` (static; see ``ExploreConfig``).
+        normal_magnitude: gradient length for ``normals="gradient"`` (static).
+        acquisition: ``a(state, x)`` (static).
+        capacity: GP buffer rows (static). Default from ``budget / spacing`` (needs them
+            concrete).
+        max_steps: bound on sliding iterations (static). Default ``4 budget / spacing + 16``.
+        dtype: float dtype (default: JAX's default float).
+
+    Returns:
+        A :class:`GreedyRun`.
+
+    Raises:
+        ValueError: if ``capacity``/``max_steps`` are needed from traced ``budget``/``spacing``.
+    """
+    params = params or GPISParams()
+    rows = {"none": 1, "tangent": 3, "gradient": 4}.get(normals)
+    if rows is None:
+        raise ValueError(
+            f"greedy_run: normals must be 'none', 'tangent' or 'gradient', got {normals!r}"
+        )
+    dtype = dtype or jnp.result_type(float)
+    concrete = is_concrete(budget, spacing)
+    if capacity is None or max_steps is None:
+        if not concrete:
+            raise ValueError(
+                "greedy_run: pass capacity= and max_steps= when budget or spacing are traced"
+            )
+        b, sp = float(budget), float(spacing)
+        if not (b > 0 and sp > 0 and math.isfinite(b) and math.isfinite(sp)):
+            raise ValueError(f"greedy_run: budget and spacing must be positive, got {b}, {sp}")
+        capacity = capacity or run_capacity(b, sp, rows) + 256
+        max_steps = max_steps or int(4 * b / sp) + 16
+    bounds = np.asarray(shape.bounds(margin=margin))
+    n_free = int(np.linalg.norm(bounds[1] - bounds[0]) / 0.005) + 48  # approach samples bound
+    as_f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    return _greedy_run(
+        params.cast(dtype),
+        as_f(start_direction),
+        as_f(start_offset),
+        as_f(budget),
+        as_f(alpha),
+        as_f(spacing),
+        as_f(free_min_distance),
+        shape=shape,
+        capacity=int(capacity),
+        max_steps=int(max_steps),
+        n_free=n_free,
+        acquisition=acquisition,
+        normals=normals,
+        magnitude=float(normal_magnitude),
+        margin=float(margin),
+    )

@@ -1,0 +1,312 @@
+"""Strategies as policies: what the probe does next, given the model and where the probe is.
+
+A policy is a small object with two methods, in the style of optax's init/update pairs::
+
+    pstate = policy.init(seed)
+    plan, pstate = policy.plan(pstate, obs)          # obs: Observation
+
+The :class:`Observation` is what a robot knows: the GPIS state, the probe position, the travel so
+far, whether the last plan moved the probe at all, and the workspace bounds (for host-side
+planners that mesh the current estimate). The :class:`Plan` says what to do next:
+
+* ``GREEDY`` -- slide along the eq.-28 direction of ``acquisition`` (a pure jittable function,
+  :func:`greedy_reference`, evaluated by the simulator at every sample);
+* ``PATH`` -- slide along ``waypoints`` (each projected into the estimated tangent plane,
+  :func:`path_reference`);
+* ``TOUCH`` -- lift off, move, and touch down at ``target`` along ``-normal`` (touch probing);
+  ``target=None`` asks the world for a uniformly random point of the object's surface (the
+  random-probing baseline is defined by that oracle, as in the paper's comparison).
+
+Each plan runs until it is done (all waypoints reached, the touch made) or until the probe has
+travelled ``replan_after`` metres under it; then the simulator asks the policy again. The
+simulators own only the world (true shape, contact, travel, sensing): any simulator that can
+execute these three kinds of plan drives any policy. Metrics never enter here, so where a run
+is observed cannot change where it goes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from typing import Any, NamedTuple, Protocol
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgpis import gpis, surface
+from jaxgpis.acquisition import Acquisition, variance
+from jaxgpis.gpis import GPISState
+from jaxgpis.numerics import safe_norm, tangent_projector
+from jaxgpis.strategies.global_path import global_path, truncate_path
+from jaxgpis.strategies.greedy import greedy_direction
+
+__all__ = [
+    "ActiveProbe",
+    "GlobalPolicy",
+    "Greedy",
+    "GreedyGlobal",
+    "Observation",
+    "Plan",
+    "PlanKind",
+    "Policy",
+    "RandomProbe",
+    "greedy_reference",
+    "path_reference",
+]
+
+
+class PlanKind(enum.IntEnum):
+    """What a :class:`Plan` asks the simulator to do."""
+
+    GREEDY = 0
+    PATH = 1
+    TOUCH = 2
+
+
+class Plan(NamedTuple):
+    """The next reference of a policy (host-side; numpy arrays).
+
+    Attributes:
+        kind: a :class:`PlanKind`.
+        acquisition: ``a(state, x)`` for ``GREEDY`` (eq. 28); None otherwise.
+        waypoints: ``(K, 3)`` path points for ``PATH``; None otherwise.
+        target: ``(3,)`` touch point for ``TOUCH`` (None: a random surface point).
+        normal: ``(3,)`` outward normal of the touch approach (None: the true normal there).
+        replan_after: ask the policy again after this much travel (m) under the plan (``inf``:
+            only when the plan is done).
+    """
+
+    kind: PlanKind
+    acquisition: Acquisition | None = None
+    waypoints: np.ndarray | None = None
+    target: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    replan_after: float = math.inf
+
+    @classmethod
+    def greedy(cls, acquisition: Acquisition, replan_after: float = math.inf) -> Plan:
+        return cls(PlanKind.GREEDY, acquisition=acquisition, replan_after=replan_after)
+
+    @classmethod
+    def path(cls, waypoints, replan_after: float = math.inf) -> Plan:
+        pts = np.asarray(waypoints, np.float64).reshape(-1, 3)
+        return cls(PlanKind.PATH, waypoints=pts, replan_after=replan_after)
+
+    @classmethod
+    def touch(cls, target=None, normal=None) -> Plan:
+        t = None if target is None else np.asarray(target, np.float64).reshape(3)
+        n = None if normal is None else np.asarray(normal, np.float64).reshape(3)
+        return cls(PlanKind.TOUCH, target=t, normal=n)
+
+
+class Observation(NamedTuple):
+    """What the policy may look at.
+
+    Attributes:
+        state: the GPIS state.
+        position: ``(3,)`` probe position.
+        travel: travel so far (m).
+        stalled: True when the previous plan did not move the probe.
+        bounds: ``(2, 3)`` workspace box (for meshing the estimate).
+    """
+
+    state: GPISState
+    position: np.ndarray
+    travel: float
+    stalled: bool
+    bounds: np.ndarray
+
+
+class Policy(Protocol):
+    """The policy interface (see the module docstring)."""
+
+    name: str
+
+    def init(self, seed: int) -> Any: ...
+
+    def plan(self, pstate: Any, obs: Observation) -> tuple[Plan, Any]: ...
+
+
+# ---------------------------------------------------------------------------------------------
+# jittable references: the per-sample direction of a plan (shared by every simulator)
+
+
+def greedy_reference(
+    state: GPISState, p: jax.Array, prev: jax.Array, acquisition: Acquisition, alpha
+) -> jax.Array:
+    """Unit tangent direction of the greedy step (eq. 28) at ``p``.
+
+    Where the projected gradient vanishes the previous direction ``prev`` is followed, and where
+    that vanishes too (the first contact) any tangent of the estimated surface: the axis least
+    aligned with the normal, projected (eq. 15). Pure and jittable.
+    """
+    d = greedy_direction(state, p, acquisition, alpha, fallback=prev)
+    n = gpis.normal(state, p)
+    axis = jnp.eye(3, dtype=p.dtype)[jnp.argmin(jnp.abs(n))]
+    d = jnp.where(safe_norm(d) > 0, d, tangent_projector(n) @ axis)
+    return d / jnp.maximum(jnp.linalg.norm(d), 1e-12)
+
+
+def path_reference(
+    state: GPISState, p: jax.Array, waypoint: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """``(d, dist)``: unit direction towards ``waypoint`` in the estimated tangent plane at ``p``
+    (eq. 15) and the tangential distance to it. Pure and jittable."""
+    n = gpis.normal(state, p)
+    delta = tangent_projector(n) @ (waypoint - p)
+    dist = jnp.linalg.norm(delta)
+    return delta / jnp.maximum(dist, 1e-12), dist
+
+
+# ---------------------------------------------------------------------------------------------
+# the policies
+
+
+def _mesh(obs: Observation, resolution: int) -> surface.SurfaceMesh:
+    return surface.extract_mesh(obs.state, obs.bounds, resolution)
+
+
+@dataclasses.dataclass(frozen=True)
+class Greedy:
+    """The paper's greedy strategy (eq. 28): slide along the projected acquisition gradient.
+
+    When a plan stalls (a local maximum where the gradient vanishes), the policy re-targets once
+    along the global path (eq. 29) to the vertex of largest acquisition, then slides greedily
+    again.
+
+    Attributes:
+        acquisition: ``a(state, x)`` (the variance, eq. 9, by default).
+        plan_resolution: grid cells per axis of the mesh for the stall re-target.
+    """
+
+    acquisition: Acquisition = variance
+    plan_resolution: int = 32
+    name: str = "greedy"
+
+    def init(self, seed: int) -> None:
+        return None
+
+    def plan(self, pstate, obs: Observation) -> tuple[Plan, None]:
+        if obs.stalled:
+            mesh = _mesh(obs, self.plan_resolution)
+            if not mesh.is_empty:
+                path = global_path(obs.state, obs.position, mesh, self.acquisition)
+                return Plan.path(path.points), None
+        return Plan.greedy(self.acquisition), None
+
+
+@dataclasses.dataclass(frozen=True)
+class GlobalPolicy:
+    """The paper's global strategy (eq. 29): Dijkstra on the current mesh, receding horizon.
+
+    Each plan is the first ``t_star`` of the geodesic (at least ``min_horizon`` m); the policy
+    re-plans when it has been travelled. Before a mesh exists (nothing on the planning grid yet),
+    or when a plan led nowhere, it slides greedily for ``min_horizon``.
+
+    Attributes:
+        acquisition: ``a(state, x)``.
+        t_star: fraction of each path travelled before re-planning.
+        min_horizon: shortest stretch travelled per plan (m).
+        plan_resolution: grid cells per axis of the planning mesh.
+        spacing: a plan shorter than this (m) counts as leading nowhere.
+    """
+
+    acquisition: Acquisition = variance
+    t_star: float = 0.5
+    min_horizon: float = 0.05
+    plan_resolution: int = 32
+    spacing: float = 0.01
+    name: str = "global"
+
+    def init(self, seed: int) -> None:
+        return None
+
+    def plan(self, pstate, obs: Observation) -> tuple[Plan, None]:
+        greedy = Plan.greedy(self.acquisition, replan_after=self.min_horizon)
+        if obs.stalled:
+            return greedy, None
+        mesh = _mesh(obs, self.plan_resolution)
+        if mesh.is_empty:
+            return greedy, None
+        path = global_path(obs.state, obs.position, mesh, self.acquisition)
+        pts = truncate_path(path.points, self.t_star, self.min_horizon)
+        if len(pts) < 2 and path.length < self.spacing:
+            pts = path.points
+        return Plan.path(pts), None
+
+
+@dataclasses.dataclass(frozen=True)
+class GreedyGlobal:
+    """Ours: greedy sliding that re-targets the global variance maximum along a Dijkstra path
+    whenever the local variance has dropped well below it (``V(p) < retarget_ratio * max V``),
+    checked every ``retarget_distance`` metres, so local detail is not bought at the price of
+    coverage.
+
+    Attributes:
+        acquisition: ``a(state, x)``.
+        retarget_ratio: re-target when ``V(probe) < ratio * max vertex variance``.
+        retarget_distance: greedy travel (m) between two re-target checks.
+        plan_resolution: grid cells per axis of the planning mesh.
+    """
+
+    acquisition: Acquisition = variance
+    retarget_ratio: float = 0.5
+    retarget_distance: float = 0.25
+    plan_resolution: int = 32
+    name: str = "greedy_global"
+
+    def init(self, seed: int) -> bool:
+        return False  # whether the last plan was a greedy stretch
+
+    def plan(self, after_greedy: bool, obs: Observation) -> tuple[Plan, bool]:
+        greedy = Plan.greedy(self.acquisition, replan_after=self.retarget_distance)
+        if not (after_greedy or obs.stalled):
+            return greedy, True
+        mesh = _mesh(obs, self.plan_resolution)
+        if mesh.is_empty:
+            return greedy, True
+        x = jnp.asarray(obs.position, obs.state.dtype)
+        v_here = float(gpis.variance(obs.state, x))
+        if obs.stalled or v_here < self.retarget_ratio * float(mesh.variance.max()):
+            path = global_path(obs.state, obs.position, mesh, self.acquisition)
+            return Plan.path(path.points), False
+        return greedy, True
+
+
+@dataclasses.dataclass(frozen=True)
+class RandomProbe:
+    """Touch-probing baseline: touch a uniformly random point of the object's surface each time
+    (the world draws it), approaching along the true normal."""
+
+    name: str = "random_probe"
+
+    def init(self, seed: int) -> None:
+        return None
+
+    def plan(self, pstate, obs: Observation) -> tuple[Plan, None]:
+        return Plan.touch(), None
+
+
+@dataclasses.dataclass(frozen=True)
+class ActiveProbe:
+    """Touch-probing baseline: touch the mesh vertex of largest variance, approaching along its
+    estimated normal (a random surface point while there is no mesh yet).
+
+    Attributes:
+        plan_resolution: grid cells per axis of the planning mesh.
+    """
+
+    plan_resolution: int = 32
+    name: str = "active_probe"
+
+    def init(self, seed: int) -> None:
+        return None
+
+    def plan(self, pstate, obs: Observation) -> tuple[Plan, None]:
+        mesh = _mesh(obs, self.plan_resolution)
+        if mesh.is_empty:
+            return Plan.touch(), None
+        k = int(np.argmax(mesh.variance))
+        return Plan.touch(mesh.vertices[k], mesh.normals[k]), None
