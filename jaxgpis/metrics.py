@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from jaxgpis import surface
-from jaxgpis.shapes import Shape, _numpy_rng
+from jaxgpis.shapes import Shape, numpy_rng
 
 __all__ = ["as_points", "hausdorff", "chamfer", "travel_length", "History"]
 
@@ -86,7 +86,7 @@ def as_points(obj: Any, n_samples: int = 20000, key: Any = None, name: str = "in
         faces = getattr(obj, "faces", None)
         if faces is None:
             return V
-        return _mesh_samples(V, faces, int(n_samples), _numpy_rng(key))
+        return _mesh_samples(V, faces, int(n_samples), numpy_rng(key))
     P = np.asarray(obj, dtype=np.float64)
     if P.size == 0:
         raise ValueError(f"{name} is empty: need at least one point")

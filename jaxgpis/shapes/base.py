@@ -1,0 +1,323 @@
+"""The ``Shape`` base class and the helpers every shape uses.
+
+``Shape`` places a solid in the world (``position`` (3,), ``rotation`` (3, 3) world_from_body)
+and turns a subclass's body-frame SDF, support function and sampler into the public API: jitted
+single-point and batched ``sdf`` / ``normal`` (batches padded to power-of-two buckets),
+``sample_surface``, ``bounds`` and ``characteristic_size``. The host-side helpers here
+(``check_positive``, ``frozen_array``, ``sample_mixture``, ``rejection_sample``, ``numpy_rng``)
+are shared by the primitives, the bowl and the mesh.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.typing import ArrayLike
+
+from jaxgpis.numerics import float_dtype, safe_norm
+
+__all__ = [
+    "Shape",
+    "check_positive",
+    "frozen_array",
+    "numpy_rng",
+    "rejection_sample",
+    "sample_mixture",
+]
+
+_ORTHO_TOL = 1e-6
+_COMPILED = ("_sdf_jit", "_sdf_batch_fn", "_normal_jit", "_normal_batch_fn")
+
+
+def numpy_rng(key: Any) -> np.random.Generator:
+    """An int seed or a jax key -> numpy Generator, seeded deterministically.
+
+    Args:
+        key: a ``jax.random`` key (typed, or raw ``uint32`` data of any shape), an int seed, or
+            None (seed 0).
+
+    Returns:
+        A ``np.random.Generator``; the same key always gives the same stream.
+    """
+    if key is None:
+        return np.random.default_rng(0)
+    if isinstance(key, (int, np.integer)):
+        return np.random.default_rng(int(key))
+    if jnp.issubdtype(jnp.asarray(key).dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    data = np.asarray(key).astype(np.uint64).ravel()
+    return np.random.default_rng([int(v) for v in data])
+
+
+def _point(x: ArrayLike) -> jax.Array:
+    x = jnp.asarray(x)
+    if x.shape != (3,):
+        raise ValueError(
+            f"expected one point of shape (3,), got {x.shape}; use the *_batch methods"
+        )
+    return x
+
+
+def _points(X: ArrayLike) -> jax.Array:
+    X = jnp.asarray(X)
+    if X.ndim != 2 or X.shape[1] != 3:
+        raise ValueError(f"expected points of shape (N, 3), got {X.shape}")
+    return X
+
+
+def _bucketed(fn, X: jax.Array) -> jax.Array:
+    """Applies a jitted batch function to concrete X padded to a power-of-two length.
+
+    Eager calls with many different N then share a few compiled programs; traced inputs (inside
+    a user's ``jit``) are passed through unpadded.
+    """
+    n = X.shape[0]
+    if isinstance(X, jax.core.Tracer) or n == 0:
+        return fn(X)
+    size = max(16, 1 << (n - 1).bit_length())
+    return fn(jnp.concatenate([X, jnp.zeros((size - n, 3), X.dtype)]))[:n]
+
+
+def check_positive(value: ArrayLike, name: str, shape: tuple[int, ...] = ()) -> np.ndarray:
+    """A shape parameter as float64, checked to have ``shape`` and finite positive entries.
+
+    Args:
+        value: the parameter as given to the constructor.
+        name: its name, for the error message.
+        shape: the required array shape (``()`` for a scalar).
+
+    Returns:
+        ``value`` as a float64 array of ``shape``.
+
+    Raises:
+        ValueError: on a wrong shape or a non-finite or non-positive entry.
+    """
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"{name} must be finite and positive, got {value!r}")
+    return arr
+
+
+def frozen_array(arr: np.ndarray) -> np.ndarray:
+    """A read-only copy of ``arr`` (same dtype), for the fields of the frozen shape dataclasses."""
+    arr = np.array(arr, dtype=arr.dtype)
+    arr.setflags(write=False)
+    return arr
+
+
+def sample_mixture(
+    rng: np.random.Generator,
+    n: int,
+    weights: list[float],
+    samplers: list[Callable[[int], np.ndarray]],
+) -> np.ndarray:
+    """Draws ``n`` points from components chosen in proportion to ``weights`` (their areas).
+
+    Args:
+        rng: the numpy generator (consumed for the counts, the samplers and the shuffle).
+        n: number of points.
+        weights: (k,) non-negative component weights, e.g. the areas of the faces.
+        samplers: k functions ``f(m) -> (m, 3)`` drawing ``m`` points of one component.
+
+    Returns:
+        (n, 3) points, the components shuffled together.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    counts = rng.multinomial(n, w / w.sum())
+    pts = np.concatenate([f(int(k)) for f, k in zip(samplers, counts, strict=True)], axis=0)
+    return pts[rng.permutation(n)].reshape(n, 3)
+
+
+def rejection_sample(
+    rng: np.random.Generator,
+    n: int,
+    propose: Callable[[int], np.ndarray],
+    accept_prob: Callable[[np.ndarray], np.ndarray],
+) -> np.ndarray:
+    """Rejection sampling: ``propose(m)`` gives params (m, k), kept with ``accept_prob(params)``.
+
+    Args:
+        rng: the numpy generator for the acceptance draws (``propose`` may use it too).
+        n: number of accepted rows wanted.
+        propose: ``m -> (m, k)`` candidate parameters (also called with ``m = 0``).
+        accept_prob: ``(m, k) -> (m,)`` acceptance probabilities in [0, 1].
+
+    Returns:
+        (n, k) accepted parameters, in the order drawn.
+    """
+    out, have = [propose(0)], 0
+    while have < n:
+        m = max(2 * (n - have), 16)
+        params = propose(m)
+        params = params[rng.uniform(size=m) < accept_prob(params)]
+        out.append(params)
+        have += len(params)
+    return np.concatenate(out, axis=0)[:n]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Shape:
+    """Base class: a rigid solid placed by ``position`` (3,) and ``rotation`` (3, 3).
+
+    Subclasses implement ``_validate`` (convert and check their fields), ``_sdf_local`` (the SDF in
+    the body frame), ``_support_local`` (the support function ``max_{y in shape} d . y`` in the body
+    frame) and ``_sample_local`` (area-uniform body-frame surface samples).
+    """
+
+    position: ArrayLike = dataclasses.field(default=(0.0, 0.0, 0.0), kw_only=True)
+    rotation: ArrayLike | None = dataclasses.field(default=None, kw_only=True)
+
+    def __post_init__(self) -> None:
+        pos = np.asarray(self.position, dtype=np.float64)
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise ValueError(f"position must be a finite (3,) vector, got {self.position!r}")
+        if self.rotation is None:
+            rot = np.eye(3)
+        else:
+            rot = np.asarray(self.rotation, dtype=np.float64)
+            if rot.shape != (3, 3) or not np.all(np.isfinite(rot)):
+                raise ValueError(f"rotation must be a finite (3, 3) matrix, got shape {rot.shape}")
+            if not np.allclose(rot.T @ rot, np.eye(3), atol=_ORTHO_TOL):
+                raise ValueError("rotation must be orthonormal (R.T @ R == I)")
+            if np.linalg.det(rot) < 0:
+                raise ValueError("rotation must be a proper rotation (det +1), got a reflection")
+        object.__setattr__(self, "position", frozen_array(pos))
+        object.__setattr__(self, "rotation", frozen_array(rot))
+        self._validate()
+
+    def __getstate__(self) -> dict[str, Any]:
+        # pickle / copy without the per-instance compiled functions (rebuilt on first use)
+        return {k: v for k, v in self.__dict__.items() if k not in _COMPILED}
+
+    # -- to be provided by subclasses -------------------------------------------------------------
+    def _validate(self) -> None:
+        raise NotImplementedError
+
+    def _sdf_local(self, q: jax.Array) -> jax.Array:
+        raise NotImplementedError
+
+    def _support_local(self, d: np.ndarray) -> float:
+        raise NotImplementedError
+
+    def _sample_local(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        raise NotImplementedError
+
+    # -- public API -------------------------------------------------------------------------------
+    def to_body(self, x: ArrayLike) -> jax.Array:
+        """World points (..., 3) to body-frame points (..., 3): ``R.T @ (x - position)``."""
+        x = jnp.asarray(x)
+        dt = float_dtype(x)
+        return (x.astype(dt) - jnp.asarray(self.position, dt)) @ jnp.asarray(self.rotation, dt)
+
+    def sdf(self, x: ArrayLike) -> jax.Array:
+        """Signed distance at one world point.
+
+        Eager calls run a per-instance jitted function (compiled once per dtype); under an outer
+        ``jit`` / ``vmap`` / ``grad`` it is inlined.
+
+        Args:
+            x: (3,) world point (float32 or float64; integers are promoted).
+
+        Returns:
+            () signed distance, same dtype as ``x``; negative inside, positive outside.
+        """
+        return self._sdf_jit(_point(x))
+
+    def _sdf_world(self, x: jax.Array) -> jax.Array:
+        x = x.astype(float_dtype(x))
+        return self._sdf_local(self.to_body(x)).astype(x.dtype)
+
+    @functools.cached_property
+    def _sdf_jit(self):
+        return jax.jit(self._sdf_world)
+
+    def sdf_batch(self, X: ArrayLike) -> jax.Array:
+        """Signed distances (N,) at world points ``X`` (N, 3) (a jitted ``vmap`` of ``sdf``).
+
+        Eager calls pad N to a power of two (at least 16) so that varying batch sizes reuse a few
+        compiled programs.
+        """
+        return _bucketed(self._sdf_batch_fn, _points(X))
+
+    @functools.cached_property
+    def _sdf_batch_fn(self):
+        return jax.jit(jax.vmap(self._sdf_world))
+
+    def normal(self, x: ArrayLike) -> jax.Array:
+        """Unit outward normal (3,) at ``x`` (3,): the normalised ``jax.grad`` of ``sdf``.
+
+        Where the gradient vanishes (e.g. the centre of a sphere) the zero vector is returned.
+        """
+        return self._normal_jit(_point(x))
+
+    def _normal_world(self, x: jax.Array) -> jax.Array:
+        g = jax.grad(self._sdf_world)(x.astype(float_dtype(x)))
+        n = safe_norm(g)
+        return g / jnp.where(n > 0, n, 1)
+
+    @functools.cached_property
+    def _normal_jit(self):
+        return jax.jit(self._normal_world)
+
+    def normal_batch(self, X: ArrayLike) -> jax.Array:
+        """Unit outward normals (N, 3) at world points ``X`` (N, 3)."""
+        return _bucketed(self._normal_batch_fn, _points(X))
+
+    @functools.cached_property
+    def _normal_batch_fn(self):
+        return jax.jit(jax.vmap(self._normal_world))
+
+    def sample_surface(self, n: int, key: Any = None) -> np.ndarray:
+        """Points on the surface, uniform by area, deterministic given the key (host-side numpy).
+
+        Args:
+            n: number of points.
+            key: a ``jax.random`` key (typed or raw uint32), an int seed, or None (seed 0).
+
+        Returns:
+            (n, 3) float64 world points.
+        """
+        n = int(n)
+        if n < 0:
+            raise ValueError(f"n must be non-negative, got {n}")
+        if n == 0:
+            return np.zeros((0, 3))
+        local = np.asarray(self._sample_local(n, numpy_rng(key)), dtype=np.float64)
+        return local @ self.rotation.T + self.position
+
+    def bounds(self, margin: float = 0.0) -> np.ndarray:
+        """Exact world axis-aligned bounding box, enlarged by ``margin`` on every side.
+
+        Returns:
+            (2, 3) array: row 0 the minimum corner, row 1 the maximum corner.
+        """
+        R = self.rotation
+        hi = np.array([self._support_local(R[i]) for i in range(3)])
+        lo = np.array([-self._support_local(-R[i]) for i in range(3)])
+        return np.stack([self.position + lo - margin, self.position + hi + margin])
+
+    def body_bounds(self) -> np.ndarray:
+        """Axis-aligned bounding box (2, 3) in the body frame."""
+        eye = np.eye(3)
+        hi = np.array([self._support_local(eye[i]) for i in range(3)])
+        lo = np.array([-self._support_local(-eye[i]) for i in range(3)])
+        return np.stack([lo, hi])
+
+    @property
+    def characteristic_size(self) -> float:
+        """Diagonal length of the body-frame axis-aligned bounding box (pose independent)."""
+        lo, hi = self.body_bounds()
+        return float(np.linalg.norm(hi - lo))
+
+    @property
+    def size(self) -> float:
+        """Alias of ``characteristic_size`` (``Box`` overrides ``size`` with its extents)."""
+        return self.characteristic_size
