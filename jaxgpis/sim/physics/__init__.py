@@ -1,0 +1,1 @@
+"""The MuJoCo / MJX physics side of the simulation (needs the ``sim`` extra)."""
