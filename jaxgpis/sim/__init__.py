@@ -1,7 +1,14 @@
-"""Simulation: the idealised sliding explorer (:mod:`jaxgpis.sim.kinematic`) and MuJoCo/MJX
-scenes (:mod:`jaxgpis.sim.scenes`, needs the ``sim`` extra: mujoco + mujoco-mjx 3.17.0).
+"""Simulation, in two separate halves:
 
-The scene builders are imported lazily so that ``import jaxgpis.sim`` works without MuJoCo.
+* the idealised sliding explorer (:mod:`jaxgpis.sim.kinematic`: no physics, the tip moves along
+  the true surface), and
+* the MuJoCo / MJX physics side (:mod:`jaxgpis.sim.physics`, needs the ``sim`` extra: mujoco +
+  mujoco-mjx 3.17.0): scenes, sensing, the arm, and the closed exploration loop in MJX and in C
+  MuJoCo.
+
+``jaxgpis.sim.scenes``, ``rollout``, ``rollout_c``, ``arm`` and ``_rollout_core`` are
+compatibility shims over :mod:`jaxgpis.sim.physics`. The scene names below are imported lazily so
+that ``import jaxgpis.sim`` works without MuJoCo.
 """
 
 _SCENE_NAMES = (
@@ -19,9 +26,9 @@ _SCENE_NAMES = (
 
 def __getattr__(name):
     if name in _SCENE_NAMES:
-        from jaxgpis.sim import scenes
+        from jaxgpis.sim import physics
 
-        return getattr(scenes, name)
+        return getattr(physics, name)
     raise AttributeError(f"module 'jaxgpis.sim' has no attribute {name!r}")
 
 

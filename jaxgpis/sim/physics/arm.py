@@ -7,10 +7,8 @@ Three pieces, all pure:
   and tip frame as a function of the joint angles, on numpy or on jax (jit/vmap; its own
   geometric-Jacobian derivative rule, cheap enough for the 1 kHz loop), same formulas as MuJoCo.
 * :func:`arm_controller_params`: gains of the sliding controller for this arm (joint units rad,
-  N m) and :func:`arm_config`, a :class:`~jaxgpis.sim.rollout.RolloutConfig` for the paper's robot
-  experiment: ball end-effector, approach along a given direction, tip stiffness/damping of the
-  arm's PD (see ``_rollout_core.pd``), greedy variance (or normal finding, ``acquisition=
-  "normal"``) strategy restricted above ``z_limit`` by the height potential of eq. 32, c = 100.
+  N m); :func:`jaxgpis.sim.physics.config.arm_config` builds the paper's robot experiment from
+  them (tip stiffness/damping of the arm's PD, see :func:`jaxgpis.sim.physics.core.pd`).
 * :func:`arm_ik`: the slow (100 Hz) loop for the arm: the tasks of
   :func:`jaxgpis.control.sliding_ik` (tangential position, eq. 12-16, and normal velocity, eq. 11)
   plus the paper's two extra tasks for the PR2 (sec. VII-B): joint limits and "the robot points
@@ -20,7 +18,6 @@ Three pieces, all pure:
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, NamedTuple
 
 import jax
@@ -32,7 +29,6 @@ from jaxgpis.control import ControllerParams, sliding_ik
 
 __all__ = [
     "ArmKinematics",
-    "arm_config",
     "arm_controller_params",
     "arm_ik",
     "arm_kinematics",
@@ -201,15 +197,16 @@ def forward_kinematics(kin: ArmKinematics, q: Any) -> tuple[Any, Any]:
 def arm_controller_params() -> ControllerParams:
     """Sliding-controller gains for the 7-joint arm of ``make_scene(..., "arm")`` (rad, N m).
 
-    Use with :func:`arm_config`, which adds the tip gains the arm's PD is built from
-    (``tip_stiffness`` 150 N/m, ``tip_damping`` 100 N s/m, see ``_rollout_core.pd``): here
-    ``kp_joint`` 5 N m/rad and ``kd_joint`` 0.5 N m s/rad are only the null-space terms. The
-    normal-velocity task presses with about ``tip_damping * v_n`` = 5 N at ``v_n`` 0.05 m/s,
-    which the limit force loop (``k_f`` 0.3, ``k_i`` 5 / s, 5 N cap, as for the probe) brings to
-    ``f_max`` = 3 N; the tangential reference leads by at most 4 x ``max_step`` = 2 cm, i.e.
-    slides at up to ~150 x 0.02 / 100 = 0.03 m/s, slower than ``v_n`` so that contact lost at an
-    edge is regained. ``k_orient`` 0.3 keeps the stick within a few degrees of vertical;
-    ``k_limit`` 1 with a 0.15 rad margin keeps the joints off their limits.
+    Use with :func:`~jaxgpis.sim.physics.config.arm_config`, which adds the tip gains the arm's
+    PD is built from (``tip_stiffness`` 150 N/m, ``tip_damping`` 100 N s/m, see
+    :func:`jaxgpis.sim.physics.core.pd`): here ``kp_joint`` 5 N m/rad and ``kd_joint``
+    0.5 N m s/rad are only the null-space terms. The normal-velocity task presses with about
+    ``tip_damping * v_n`` = 5 N at ``v_n`` 0.05 m/s, which the limit force loop (``k_f`` 0.3,
+    ``k_i`` 5 / s, 5 N cap, as for the probe) brings to ``f_max`` = 3 N; the tangential reference
+    leads by at most 4 x ``max_step`` = 2 cm, i.e. slides at up to ~150 x 0.02 / 100 = 0.03 m/s,
+    slower than ``v_n`` so that contact lost at an edge is regained. ``k_orient`` 0.3 keeps the
+    stick within a few degrees of vertical; ``k_limit`` 1 with a 0.15 rad margin keeps the joints
+    off their limits.
     """
     return ControllerParams(
         k_p=1.0,
@@ -287,44 +284,14 @@ def approach_direction(scene: Any, target: Any) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def arm_config(scene: Any, *, z_limit: float | None = None, target: Any = None, **kw: Any):
-    """A :class:`~jaxgpis.sim.rollout.RolloutConfig` for the arm exploring ``scene.shape``.
-
-    Args:
-        scene: an ``"arm"`` scene.
-        z_limit: exploration restricted above this height by eq. 32 (c = ``height_c``, 100);
-            default: no restriction.
-        target: (3,) point the approach heads for (the prior "the object lies in this
-            direction"); default straight down from the home pose.
-        **kw: other :class:`RolloutConfig` fields (``duration``, ``acquisition``, ...).
-
-    Raises:
-        ValueError: if ``scene`` is not an arm scene.
-    """
-    from jaxgpis.sim.physics.core import RolloutConfig
-
-    if scene.robot != "arm":
-        raise ValueError(f"arm_config needs an 'arm' scene, got {scene.robot!r}")
-    direction = (0.0, 0.0, -1.0) if target is None else tuple(approach_direction(scene, target))
-    base = dict(
-        controller=arm_controller_params(),
-        start_direction=direction,
-        v_approach=0.05,
-        tip_stiffness=150.0,
-        tip_damping=100.0,
-        z_limit=float("-inf") if z_limit is None else float(z_limit),
-    )
-    base.update(kw)
-    return dataclasses.replace(RolloutConfig(), **base)
-
-
 def first_surface_point(
     shape: Any, origin: Any, direction: Any, max_dist: float = 1.0, step: float = 5e-4
 ) -> np.ndarray:
     """(3,) first point along the ray ``origin + s direction`` where ``shape.sdf`` is <= 0.
 
     Sampled every ``step`` m up to ``max_dist`` (so it works for any shape, e.g. a bowl's inner
-    wall seen from its axis); a handy approach target for :func:`arm_config`.
+    wall seen from its axis); a handy approach target for
+    :func:`~jaxgpis.sim.physics.config.arm_config`.
 
     Raises:
         ValueError: if the ray misses the shape within ``max_dist``.

@@ -1,14 +1,17 @@
-"""Pure pieces of a physics exploration run, shared by the MJX loop and the C MuJoCo loop (private).
+"""Pure pieces of a physics exploration run, shared by the MJX loop and the C MuJoCo loop.
 
-Rates (paper sec. V-B / VII): physics and PD at the scene timestep (1 kHz), IK references every
-``IK_EVERY`` physics steps (100 Hz), sensing + GP update + greedy strategy every ``SLOW_EVERY`` IK
-ticks (5 Hz). Everything here is a pure function of arrays so that ``rollout`` (MJX, ``lax.scan``)
-and ``rollout_c`` (C MuJoCo, Python loop calling these jitted) run the same controller.
+Rates (:mod:`~jaxgpis.sim.physics.config`): physics and :func:`pd` at the scene timestep
+(1 kHz), :func:`ik_refs` every ``IK_EVERY`` physics steps (100 Hz), :func:`slow_tick` (sensing +
+GP update + greedy strategy, eq. 28) every ``SLOW_EVERY`` IK ticks (5 Hz). Everything here is a
+pure function of arrays so that :func:`~jaxgpis.sim.physics.mjx_loop.rollout` (MJX,
+``lax.scan``) and :func:`~jaxgpis.sim.physics.c_loop.rollout_c` (C MuJoCo, Python loop calling
+these jitted) run the same controller.
 
 Robots (:class:`Robot`, from :func:`robot_of`): the probe (end-effector map ``pos(q) = q[:3]``,
 slide joints = tip centre, controller :func:`jaxgpis.control.sliding_ik`) and the 7-joint arm
-(forward kinematics of :mod:`jaxgpis.sim.arm`, controller :func:`jaxgpis.sim.arm.arm_ik` with the
-joint-limit and tool-down tasks of the paper's robot experiment).
+(forward kinematics of :mod:`jaxgpis.sim.physics.arm`, controller
+:func:`jaxgpis.sim.physics.arm.arm_ik` with the joint-limit and tool-down tasks of the paper's
+robot experiment).
 """
 
 from __future__ import annotations
@@ -23,17 +26,27 @@ import numpy as np
 
 from jaxgpis import gpis
 from jaxgpis.acquisition import height_limit, normal_finding, penalized, variance
-from jaxgpis.control import ControllerParams, LimitForceState, sliding_ik, sliding_pd
-from jaxgpis.control._utils import value_and_jacfwd
+from jaxgpis.control import LimitForceState, sliding_ik, sliding_pd
 from jaxgpis.gpis import GPISParams, GPISState
-from jaxgpis.sim.physics import arm as _arm
+from jaxgpis.numerics import safe_unit, value_and_jacfwd
+from jaxgpis.sim.physics import arm
+from jaxgpis.sim.physics.config import RolloutConfig
 from jaxgpis.strategies.greedy import greedy_direction
 
-IK_EVERY = 10  # physics steps per IK tick (1 kHz -> 100 Hz)
-SLOW_EVERY = 20  # IK ticks per sensing/GP tick (100 Hz -> 5 Hz)
-
-OK, DIVERGED, NO_CONTACT = 0, 1, 2
-STATUS_NAMES = ("ok", "diverged", "no_contact")
+__all__ = [
+    "Robot",
+    "Slow",
+    "acquisition_of",
+    "check_scene",
+    "filter_force",
+    "gp_params",
+    "ik_refs",
+    "normal_estimate",
+    "pd",
+    "robot_of",
+    "slow_init",
+    "slow_tick",
+]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -44,22 +57,22 @@ class Robot:
         name: ``"probe"`` or ``"arm"``.
         n_joints: n.
         q_min, q_max: (n,) joint ranges (the arm's joint-limit task).
-        kin: :class:`~jaxgpis.sim.arm.ArmKinematics` (arm only).
+        kin: :class:`~jaxgpis.sim.physics.arm.ArmKinematics` (arm only; None for the probe).
     """
 
     name: str
     n_joints: int
     q_min: np.ndarray
     q_max: np.ndarray
-    kin: Any = None
+    kin: arm.ArmKinematics | None = None
 
     def pos(self, q: jax.Array) -> jax.Array:
         """(3,) tip centre for joint positions q (n,)."""
-        return q[:3] if self.kin is None else _arm.forward_kinematics(self.kin, q)[0]
+        return q[:3] if self.kin is None else arm.forward_kinematics(self.kin, q)[0]
 
     def rot(self, q: jax.Array) -> jax.Array:
         """(3, 3) tip frame (arm only)."""
-        return _arm.forward_kinematics(self.kin, q)[1]
+        return arm.forward_kinematics(self.kin, q)[1]
 
     def task_to_joint(self, q: jax.Array, v: jax.Array) -> jax.Array:
         """(n,) joint vector whose tip displacement (or velocity) is the (3,) ``v`` at q.
@@ -72,137 +85,21 @@ class Robot:
         return J.T @ jnp.linalg.solve(J @ J.T + 1e-9 * jnp.eye(3, dtype=q.dtype), v)
 
 
+def check_scene(scene: Any) -> None:
+    """Raises ``ValueError`` unless ``scene`` drives a robot the exploration loops support."""
+    if scene.robot not in ("probe", "arm"):
+        raise ValueError(f"rollout supports the 'probe' and 'arm' robots, got {scene.robot!r}")
+
+
 @functools.lru_cache(maxsize=32)
 def robot_of(scene: Any) -> Robot:
     """The :class:`Robot` of a scene (cached per scene, so jitted functions are shared)."""
     if scene.robot not in ("probe", "arm"):
         raise ValueError(f"unknown robot {scene.robot!r}")
-    kin = _arm.arm_kinematics(scene) if scene.robot == "arm" else None
+    kin = arm.arm_kinematics(scene) if scene.robot == "arm" else None
     return Robot(
         scene.robot, int(scene.n_joints), np.asarray(scene.q_min), np.asarray(scene.q_max), kin
     )
-
-
-def probe_controller_params() -> ControllerParams:
-    """Gains for the 6-joint probe (3 slides [m], 3 hinges [rad]).
-
-    Per-joint damping: the hinge about the rod has ~0.01 kg m^2 of inertia, where the slides'
-    kd = 20 would make the explicit 1 kHz PD unstable (kd dt / I = 2), so hinges get kd = 1.
-    ``max_step`` 5 mm (x 4 sub-steps: the reference leads by <= 2 cm, ~0.1 m/s sliding);
-    ``v_n`` 0.15 m/s presses with about kd v_n = 3 N = ``f_max``; the limit force loop has
-    ``k_f`` 0.3 (a unit gain on a one-step-delayed force is marginally stable at 1 kHz), ``k_i``
-    5 / s and a 5 N cap (impacts wind a faster integrator up and push the probe off).
-    """
-    return ControllerParams(
-        kp_joint=jnp.array([100.0, 100, 100, 1, 1, 1]),
-        kd_joint=jnp.array([20.0, 20, 20, 1, 1, 1]),
-        f_max=3.0,
-        v_n=0.15,
-        k_f=0.3,
-        k_i=5.0,
-        f_int_max=5.0,
-        max_step=0.005,
-    )
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class RolloutConfig:
-    """One physics exploration run. Numeric fields are pytree leaves (sweepable with vmap; see
-    ``stack_configs``); ``duration``, ``capacity``, ``kernel``, ``max_substeps`` are static.
-
-    Attributes:
-        controller: :class:`~jaxgpis.control.ControllerParams` (gains, ``f_max``, ``v_n``, ...).
-        alpha: greedy step length (m), eq. 28.
-        length_scale, noise, prior_mean: GPIS hyperparameters.
-        start_direction: (3,) direction along which the object lies (needn't be unit).
-        v_approach: approach speed along it before the first contact (m/s).
-        start_jitter: std of a random start offset of the tip (m), drawn from the run's key.
-        contact_threshold: contact when the tip force norm exceeds it (N; paper: 1 N).
-        free_margin: free-space samples only farther than this from the last contact (m).
-        kick_tick: 100 Hz tick at which ``kick_velocity`` is added to the slide velocities
-            (-1: never); for the recovery test.
-        kick_velocity: (3,) velocity kick (m/s).
-        force_filter: time constant (s) of the first-order low-pass filter of the force sensor
-            (a real F/T sensor is filtered; sliding with friction makes MuJoCo's soft contact
-            chatter at ~200 Hz between 0 and ~4 N, which a raw threshold would read as lost
-            contact). All sensing and the limit force controller use the filtered force.
-        z_limit: the strategy's acquisition is penalised below this height by the potential of
-            eq. 32 (``acquisition.height_limit``, weight ``height_c``); -inf: no restriction.
-        tip_stiffness, tip_damping: arm only: Cartesian stiffness [N/m] and damping [N s/m] at
-            the tip, see :func:`pd`. 0 for the probe (whose slide joints are Cartesian already).
-        duration: simulated seconds (static; rounded up to whole 5 Hz ticks).
-        capacity: GPIS capacity (static; default: one sample per 5 Hz tick, +8).
-        kernel: GPIS kernel name (static).
-        max_substeps: sub-steps of the projected reference (static).
-        acquisition: ``"variance"`` (eq. 9, shape exploration) or ``"normal"`` (normal finding,
-            eq. 30, with ``n_desired``) (static).
-        n_desired: (3,) desired normal of the normal-finding acquisition (static tuple).
-        height_c: weight c of the height potential (static; paper: 100).
-    """
-
-    controller: ControllerParams = dataclasses.field(default_factory=probe_controller_params)
-    alpha: Any = 0.04
-    length_scale: Any = 0.2
-    noise: Any = 0.3
-    prior_mean: Any = 1.0
-    start_direction: Any = (-1.0, 0.0, 0.0)
-    v_approach: Any = 0.1
-    start_jitter: Any = 0.0
-    contact_threshold: Any = 1.0
-    free_margin: Any = 0.02
-    kick_tick: Any = -1
-    kick_velocity: Any = (0.0, 0.0, 0.0)
-    force_filter: Any = 0.01
-    z_limit: Any = float("-inf")
-    tip_stiffness: Any = 0.0
-    tip_damping: Any = 0.0
-    duration: float = dataclasses.field(default=2.0, metadata=dict(static=True))
-    capacity: int | None = dataclasses.field(default=None, metadata=dict(static=True))
-    kernel: str = dataclasses.field(default="imq", metadata=dict(static=True))
-    max_substeps: int = dataclasses.field(default=4, metadata=dict(static=True))
-    acquisition: str = dataclasses.field(default="variance", metadata=dict(static=True))
-    n_desired: tuple = dataclasses.field(default=(0.0, -1.0, 0.1), metadata=dict(static=True))
-    height_c: float = dataclasses.field(default=100.0, metadata=dict(static=True))
-
-    def __post_init__(self):
-        if self.acquisition not in ("variance", "normal"):
-            raise ValueError(
-                f'acquisition must be "variance" or "normal", got {self.acquisition!r}'
-            )
-
-    def statics(self) -> tuple:
-        """The static fields (equal for all members of a batch)."""
-        return tuple(
-            getattr(self, f.name) for f in dataclasses.fields(self) if f.metadata.get("static")
-        )
-
-    def n_slow(self, timestep: float) -> int:
-        per = timestep * IK_EVERY * SLOW_EVERY
-        return max(1, int(round(self.duration / per + 0.499999)))
-
-    def gp_capacity(self, timestep: float) -> int:
-        return self.capacity or self.n_slow(timestep) + 8
-
-    def _cast(self, asarray, dtype) -> RolloutConfig:
-        out = {}
-        for f in dataclasses.fields(self):
-            if f.metadata.get("static"):
-                continue
-            v = getattr(self, f.name)
-            if f.name == "controller":
-                out[f.name] = ControllerParams(*(asarray(x, dtype) for x in v))
-            else:
-                out[f.name] = asarray(v, np.int32 if f.name == "kick_tick" else dtype)
-        return dataclasses.replace(self, **out)
-
-    def as_numpy(self) -> RolloutConfig:
-        """Leaves as numpy float64 arrays (``kick_tick`` int32), e.g. for stacking a batch."""
-        return self._cast(np.asarray, np.float64)
-
-    def as_arrays(self, dtype) -> RolloutConfig:
-        """Leaves as ``dtype`` arrays (``kick_tick`` int32), so one compilation serves all."""
-        return self._cast(jnp.asarray, dtype)
 
 
 class Slow(NamedTuple):
@@ -229,10 +126,13 @@ def acquisition_of(cfg: RolloutConfig):
 
 
 def gp_params(cfg: RolloutConfig) -> GPISParams:
+    """The GPIS hyperparameters of a run (length scale, noise, prior mean, kernel)."""
     return GPISParams(cfg.length_scale, cfg.noise, cfg.prior_mean, kernel=cfg.kernel)
 
 
-def slow_init(cfg: RolloutConfig, key: jax.Array, capacity: int, dtype) -> tuple[Slow, jax.Array]:
+def slow_init(
+    cfg: RolloutConfig, key: jax.Array, capacity: int, dtype: Any
+) -> tuple[Slow, jax.Array]:
     """(initial 5 Hz state, (3,) start offset of the tip) from the run's key. The caller sets
     ``origin`` to the tip centre at the start (after the offset)."""
     k1, k2 = jax.random.split(key)
@@ -243,16 +143,11 @@ def slow_init(cfg: RolloutConfig, key: jax.Array, capacity: int, dtype) -> tuple
     return Slow(gp, jnp.asarray(False), z, fallback * 1e-6, z, z), offset
 
 
-def _unit(v):
-    n = jnp.linalg.norm(v)
-    return v / jnp.where(n > 0, n, 1)
-
-
 def normal_estimate(slow: Slow, cfg: RolloutConfig, x: jax.Array) -> jax.Array:
     """GP normal after the first contact; before it ``-start_direction`` (so the normal-velocity
     task drives the probe along the start direction)."""
     n_gp = gpis.normal(slow.gp, x)
-    n_start = -_unit(jnp.asarray(cfg.start_direction, x.dtype))
+    n_start = -safe_unit(jnp.asarray(cfg.start_direction, x.dtype))
     ok = slow.contacted & (jnp.linalg.norm(n_gp) > 0.5)
     return jnp.where(ok, n_gp, n_start)
 
@@ -279,7 +174,7 @@ def slow_tick(
     # the soft contact chatters, so the contact slot may be empty at this very step while the
     # filtered force still reads contact: then use the force direction as the normal
     has_n = jnp.linalg.norm(cnormal) > 0.5
-    cnormal = jnp.where(has_n, cnormal, _unit(force))
+    cnormal = jnp.where(has_n, cnormal, safe_unit(force))
     p_contact = tip - tip_radius * cnormal
     far = ~slow.contacted | (jnp.linalg.norm(tip - slow.last_contact) > cfg.free_margin)
     record = in_contact | far
@@ -298,9 +193,12 @@ def slow_tick(
     return s._replace(direction=d, query=xq), in_contact
 
 
-def ik_refs(slow: Slow, cfg: RolloutConfig, q: jax.Array, robot: Robot | None = None):
-    """100 Hz IK references (q*, qdot*, n) of the sliding controller (probe when ``robot`` is
-    None or the probe; the arm adds its joint-limit and tool-down tasks, :func:`arm.arm_ik`).
+def ik_refs(
+    slow: Slow, cfg: RolloutConfig, q: jax.Array, robot: Robot | None = None
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """100 Hz IK references (q* (n,), qdot* (n,), normal (3,)) of the sliding controller at
+    joint positions q (n,) (probe when ``robot`` is None or the probe; the arm adds its
+    joint-limit and tool-down tasks, :func:`jaxgpis.sim.physics.arm.arm_ik`; eq. 11-19).
 
     Before the first contact the normal task moves the tip along ``start_direction`` at
     ``v_approach`` and the tangential position reference pulls it back onto the straight line
@@ -310,39 +208,48 @@ def ik_refs(slow: Slow, cfg: RolloutConfig, q: jax.Array, robot: Robot | None = 
     p = cfg.controller
     p = p._replace(v_n=jnp.where(slow.contacted, p.v_n, cfg.v_approach))
     x = q[:3] if robot is None else robot.pos(q)
-    u = _unit(jnp.asarray(cfg.start_direction, q.dtype))
+    u = safe_unit(jnp.asarray(cfg.start_direction, q.dtype))
     off = x - slow.origin
     back = -(off - jnp.dot(off, u) * u)  # back onto the approach line
     d = jnp.where(slow.contacted, slow.direction, back)
     normal_fn = lambda x: normal_estimate(slow, cfg, x)
     if robot is not None and robot.kin is not None:
         lim = (jnp.asarray(robot.q_min, q.dtype), jnp.asarray(robot.q_max, q.dtype))
-        return _arm.arm_ik(
+        return arm.arm_ik(
             q, robot.pos, robot.rot, normal_fn, d, p, lim, max_substeps=cfg.max_substeps
         )
     refs = sliding_ik(q, lambda qq: qq[:3], normal_fn, d, p, max_substeps=cfg.max_substeps)
     return refs.q_star, refs.qdot_star, refs.n
 
 
-def filter_force(f_filt, f_raw, cfg: RolloutConfig, dt):
-    """One step of the force sensor's low-pass filter (backward Euler, stable for any tau)."""
+def filter_force(f_filt: jax.Array, f_raw: jax.Array, cfg: RolloutConfig, dt: float) -> jax.Array:
+    """One step of the force sensor's low-pass filter (backward Euler, stable for any tau).
+
+    Args:
+        f_filt: (3,) filtered force so far; f_raw: (3,) raw force of this step.
+        cfg: supplies the time constant ``force_filter`` [s].
+        dt: physics timestep [s].
+    """
     a = dt / (cfg.force_filter + dt)
     return f_filt + a * (f_raw - f_filt)
 
 
 def pd(
-    q,
-    qdot,
-    q_star,
-    qdot_star,
-    n,
+    q: jax.Array,
+    qdot: jax.Array,
+    q_star: jax.Array,
+    qdot_star: jax.Array,
+    n: jax.Array,
     lf: LimitForceState,
-    force,
+    force: jax.Array,
     cfg: RolloutConfig,
-    dt,
+    dt: float,
     robot: Robot | None = None,
-):
-    """1 kHz compliant PD + limit force (eq. 20-23). Returns (u, new limit-force state).
+) -> tuple[jax.Array, LimitForceState]:
+    """1 kHz compliant PD + limit force (eq. 20-23). Returns (u (n,), new limit-force state).
+
+    ``q``, ``qdot`` (n,) the joint state; ``q_star``, ``qdot_star``, ``n`` the references of
+    :func:`ik_refs`; ``force`` (3,) the filtered tip force; ``dt`` the physics timestep [s].
 
     Probe: :func:`jaxgpis.control.sliding_pd` with the diagonal joint gains and eq. 22's
     compliance along ``p = J^T n`` (J = [I 0], so that is exactly the tip's normal direction).

@@ -1,0 +1,207 @@
+"""Configuration of a physics exploration run: :class:`RolloutConfig`, the loop rates, the probe's
+and the arm's defaults, and :func:`stack_configs` for batches.
+
+Rates (paper sec. V-B / VII): physics and PD at the scene timestep (1 kHz), IK references every
+:data:`IK_EVERY` physics steps (100 Hz), sensing + GP update + greedy strategy every
+:data:`SLOW_EVERY` IK ticks (5 Hz).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgpis.control import ControllerParams
+from jaxgpis.sim.physics.arm import approach_direction, arm_controller_params
+
+__all__ = [
+    "IK_EVERY",
+    "SLOW_EVERY",
+    "RolloutConfig",
+    "arm_config",
+    "probe_controller_params",
+    "stack_configs",
+]
+
+IK_EVERY = 10  # physics steps per IK tick (1 kHz -> 100 Hz)
+SLOW_EVERY = 20  # IK ticks per sensing/GP tick (100 Hz -> 5 Hz)
+
+
+def probe_controller_params() -> ControllerParams:
+    """Gains for the 6-joint probe (3 slides [m], 3 hinges [rad]).
+
+    Per-joint damping: the hinge about the rod has ~0.01 kg m^2 of inertia, where the slides'
+    kd = 20 would make the explicit 1 kHz PD unstable (kd dt / I = 2), so hinges get kd = 1.
+    ``max_step`` 5 mm (x 4 sub-steps: the reference leads by <= 2 cm, ~0.1 m/s sliding);
+    ``v_n`` 0.15 m/s presses with about kd v_n = 3 N = ``f_max``; the limit force loop has
+    ``k_f`` 0.3 (a unit gain on a one-step-delayed force is marginally stable at 1 kHz), ``k_i``
+    5 / s and a 5 N cap (impacts wind a faster integrator up and push the probe off).
+    """
+    return ControllerParams(
+        kp_joint=jnp.array([100.0, 100, 100, 1, 1, 1]),
+        kd_joint=jnp.array([20.0, 20, 20, 1, 1, 1]),
+        f_max=3.0,
+        v_n=0.15,
+        k_f=0.3,
+        k_i=5.0,
+        f_int_max=5.0,
+        max_step=0.005,
+    )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """One physics exploration run. Numeric fields are pytree leaves (sweepable with vmap; see
+    ``stack_configs``); ``duration``, ``capacity``, ``kernel``, ``max_substeps`` are static.
+
+    Attributes:
+        controller: :class:`~jaxgpis.control.ControllerParams` (gains, ``f_max``, ``v_n``, ...).
+        alpha: greedy step length (m), eq. 28.
+        length_scale, noise, prior_mean: GPIS hyperparameters.
+        start_direction: (3,) direction along which the object lies (needn't be unit).
+        v_approach: approach speed along it before the first contact (m/s).
+        start_jitter: std of a random start offset of the tip (m), drawn from the run's key.
+        contact_threshold: contact when the tip force norm exceeds it (N; paper: 1 N).
+        free_margin: free-space samples only farther than this from the last contact (m).
+        kick_tick: 100 Hz tick at which ``kick_velocity`` is added to the slide velocities
+            (-1: never); for the recovery test.
+        kick_velocity: (3,) velocity kick (m/s).
+        force_filter: time constant (s) of the first-order low-pass filter of the force sensor
+            (a real F/T sensor is filtered; sliding with friction makes MuJoCo's soft contact
+            chatter at ~200 Hz between 0 and ~4 N, which a raw threshold would read as lost
+            contact). All sensing and the limit force controller use the filtered force.
+        z_limit: the strategy's acquisition is penalised below this height by the potential of
+            eq. 32 (``acquisition.height_limit``, weight ``height_c``); -inf: no restriction.
+        tip_stiffness, tip_damping: arm only: Cartesian stiffness [N/m] and damping [N s/m] at
+            the tip, see :func:`jaxgpis.sim.physics.core.pd`. 0 for the probe (whose slide joints
+            are Cartesian already).
+        duration: simulated seconds (static; rounded up to whole 5 Hz ticks).
+        capacity: GPIS capacity (static; default: one sample per 5 Hz tick, +8).
+        kernel: GPIS kernel name (static).
+        max_substeps: sub-steps of the projected reference (static).
+        acquisition: ``"variance"`` (eq. 9, shape exploration) or ``"normal"`` (normal finding,
+            eq. 30, with ``n_desired``) (static).
+        n_desired: (3,) desired normal of the normal-finding acquisition (static tuple).
+        height_c: weight c of the height potential (static; paper: 100).
+    """
+
+    controller: ControllerParams = dataclasses.field(default_factory=probe_controller_params)
+    alpha: Any = 0.04
+    length_scale: Any = 0.2
+    noise: Any = 0.3
+    prior_mean: Any = 1.0
+    start_direction: Any = (-1.0, 0.0, 0.0)
+    v_approach: Any = 0.1
+    start_jitter: Any = 0.0
+    contact_threshold: Any = 1.0
+    free_margin: Any = 0.02
+    kick_tick: Any = -1
+    kick_velocity: Any = (0.0, 0.0, 0.0)
+    force_filter: Any = 0.01
+    z_limit: Any = float("-inf")
+    tip_stiffness: Any = 0.0
+    tip_damping: Any = 0.0
+    duration: float = dataclasses.field(default=2.0, metadata=dict(static=True))
+    capacity: int | None = dataclasses.field(default=None, metadata=dict(static=True))
+    kernel: str = dataclasses.field(default="imq", metadata=dict(static=True))
+    max_substeps: int = dataclasses.field(default=4, metadata=dict(static=True))
+    acquisition: str = dataclasses.field(default="variance", metadata=dict(static=True))
+    n_desired: tuple = dataclasses.field(default=(0.0, -1.0, 0.1), metadata=dict(static=True))
+    height_c: float = dataclasses.field(default=100.0, metadata=dict(static=True))
+
+    def __post_init__(self):
+        if self.acquisition not in ("variance", "normal"):
+            raise ValueError(
+                f'acquisition must be "variance" or "normal", got {self.acquisition!r}'
+            )
+
+    def statics(self) -> tuple:
+        """The static fields (equal for all members of a batch)."""
+        return tuple(
+            getattr(self, f.name) for f in dataclasses.fields(self) if f.metadata.get("static")
+        )
+
+    def n_slow(self, timestep: float) -> int:
+        per = timestep * IK_EVERY * SLOW_EVERY
+        return max(1, int(round(self.duration / per + 0.499999)))
+
+    def gp_capacity(self, timestep: float) -> int:
+        return self.capacity or self.n_slow(timestep) + 8
+
+    def _cast(self, asarray, dtype) -> RolloutConfig:
+        out = {}
+        for f in dataclasses.fields(self):
+            if f.metadata.get("static"):
+                continue
+            v = getattr(self, f.name)
+            if f.name == "controller":
+                out[f.name] = ControllerParams(*(asarray(x, dtype) for x in v))
+            else:
+                out[f.name] = asarray(v, np.int32 if f.name == "kick_tick" else dtype)
+        return dataclasses.replace(self, **out)
+
+    def as_numpy(self) -> RolloutConfig:
+        """Leaves as numpy float64 arrays (``kick_tick`` int32), e.g. for stacking a batch."""
+        return self._cast(np.asarray, np.float64)
+
+    def as_arrays(self, dtype) -> RolloutConfig:
+        """Leaves as ``dtype`` arrays (``kick_tick`` int32), so one compilation serves all."""
+        return self._cast(jnp.asarray, dtype)
+
+
+def stack_configs(configs: list[RolloutConfig]) -> RolloutConfig:
+    """Stack configurations into one whose numeric leaves have a leading batch axis.
+
+    Raises:
+        ValueError: if the static fields (duration, capacity, kernel, max_substeps,
+            acquisition, n_desired, height_c) differ.
+    """
+    if not configs:
+        raise ValueError("stack_configs: no configurations")
+    statics = {c.statics() for c in configs}
+    if len(statics) != 1:
+        raise ValueError(f"stack_configs: static fields differ between configurations: {statics}")
+    arrs = [c.as_numpy() for c in configs]
+    return jax.tree.map(lambda *xs: np.stack(xs), *arrs)
+
+
+def arm_config(
+    scene: Any, *, z_limit: float | None = None, target: Any = None, **kw: Any
+) -> RolloutConfig:
+    """A :class:`RolloutConfig` for the arm exploring ``scene.shape`` (paper sec. VII-B).
+
+    Ball end-effector, approach along a given direction, the gains of
+    :func:`~jaxgpis.sim.physics.arm.arm_controller_params` with tip stiffness/damping of the
+    arm's PD (see :func:`jaxgpis.sim.physics.core.pd`), greedy variance (or normal finding,
+    ``acquisition="normal"``) strategy restricted above ``z_limit`` by the height potential of
+    eq. 32, c = 100.
+
+    Args:
+        scene: an ``"arm"`` scene.
+        z_limit: exploration restricted above this height by eq. 32 (c = ``height_c``, 100);
+            default: no restriction.
+        target: (3,) point the approach heads for (the prior "the object lies in this
+            direction"); default straight down from the home pose.
+        **kw: other :class:`RolloutConfig` fields (``duration``, ``acquisition``, ...).
+
+    Raises:
+        ValueError: if ``scene`` is not an arm scene.
+    """
+    if scene.robot != "arm":
+        raise ValueError(f"arm_config needs an 'arm' scene, got {scene.robot!r}")
+    direction = (0.0, 0.0, -1.0) if target is None else tuple(approach_direction(scene, target))
+    base = dict(
+        controller=arm_controller_params(),
+        start_direction=direction,
+        v_approach=0.05,
+        tip_stiffness=150.0,
+        tip_damping=100.0,
+        z_limit=float("-inf") if z_limit is None else float(z_limit),
+    )
+    base.update(kw)
+    return dataclasses.replace(RolloutConfig(), **base)

@@ -1,0 +1,136 @@
+"""The outcome of a physics exploration run: :class:`RolloutResult`, its status codes, and
+:func:`add_metrics` (uncertainty, eq. 8, and Hausdorff distance at checkpoints; host-side).
+
+Both loops (:mod:`~jaxgpis.sim.physics.mjx_loop`, :mod:`~jaxgpis.sim.physics.c_loop`) return it.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
+
+import jax
+import numpy as np
+
+from jaxgpis import gpis
+from jaxgpis.gpis import GPISState
+
+if TYPE_CHECKING:  # pragma: no cover
+    from jaxgpis.sim.physics.config import RolloutConfig
+    from jaxgpis.sim.physics.scene import Scene
+
+__all__ = ["DIVERGED", "NO_CONTACT", "OK", "STATUS_NAMES", "RolloutResult", "add_metrics"]
+
+OK, DIVERGED, NO_CONTACT = 0, 1, 2
+STATUS_NAMES = ("ok", "diverged", "no_contact")
+
+
+class RolloutResult(NamedTuple):
+    """Outcome of one run (leading batch axis on every field for :func:`batch_rollout`).
+
+    History fields are per 5 Hz tick (T5 = duration * 5), sampled after that tick's sensing.
+    Fields are jax arrays from the MJX loop and numpy arrays (scalars: Python floats) from the C
+    MuJoCo loop or after ``jax.tree.map(np.asarray, res)``.
+
+    Attributes:
+        status: () int: 0 ok, 1 diverged, 2 no_contact (:data:`STATUS_NAMES`).
+        t: (T5,) time of each 5 Hz tick [s].
+        travel: (T5,) tip path length since the first recorded contact [m].
+        n_points: (T5,) data points in the GPIS.
+        uncertainty: (T5,) uncertainty measure (eq. 8), NaN except at metric checkpoints.
+        hausdorff: (T5,) Hausdorff distance to the true shape [m], NaN except at checkpoints.
+        sensed: (T5,) bool, contact sensed at that tick.
+        contact_fraction: () fraction of physics steps in contact after the first touch.
+        peak_force: () largest (filtered) tip force norm after the first touch [N], impacts
+            included.
+        mean_force: () mean tip force norm over the physics steps in contact [N].
+        max_penetration: () deepest tip penetration [m].
+        first_contact_time: () time of the first touch [s] (inf if none).
+        tip: (T100, 3) tip centre at the end of each 100 Hz tick.
+        force: (T100,) tip force norm at the end of each 100 Hz tick [N].
+        in_contact: (T100,) bool, force > threshold.
+        q: (T100, n) joint positions at the end of each 100 Hz tick.
+        query: (T5, 3) estimated surface point below the tip where the strategy's step was
+            computed at that tick.
+        target: (T5, 3) the strategy's target point, ``query`` plus the greedy step (eq. 28).
+        gp: the final GPIS state (data in recording order: ``gp.X[:n]``, ``gp.y[:n]``).
+    """
+
+    status: jax.Array | np.ndarray
+    t: jax.Array | np.ndarray
+    travel: jax.Array | np.ndarray
+    n_points: jax.Array | np.ndarray
+    uncertainty: jax.Array | np.ndarray
+    hausdorff: jax.Array | np.ndarray
+    sensed: jax.Array | np.ndarray
+    contact_fraction: jax.Array | np.ndarray | float
+    peak_force: jax.Array | np.ndarray | float
+    mean_force: jax.Array | np.ndarray | float
+    max_penetration: jax.Array | np.ndarray | float
+    first_contact_time: jax.Array | np.ndarray | float
+    tip: jax.Array | np.ndarray
+    force: jax.Array | np.ndarray
+    in_contact: jax.Array | np.ndarray
+    q: jax.Array | np.ndarray
+    query: jax.Array | np.ndarray
+    target: jax.Array | np.ndarray
+    gp: GPISState
+
+    def status_name(self) -> str | list[str]:
+        """``"ok"``, ``"diverged"`` or ``"no_contact"`` (a list for a batched result)."""
+        s = np.asarray(self.status)
+        return STATUS_NAMES[int(s)] if s.ndim == 0 else [STATUS_NAMES[int(v)] for v in s]
+
+    def take(self, i: int) -> RolloutResult:
+        """Run ``i`` of a batched result."""
+        return jax.tree.map(lambda a: a[i], self)
+
+
+def add_metrics(
+    scene: Scene,
+    config: RolloutConfig,
+    res: RolloutResult,
+    n_checkpoints: int = 4,
+    resolution: int = 32,
+    samples: int = 2000,
+    margin: float = 0.05,
+) -> RolloutResult:
+    """Fill ``uncertainty``/``hausdorff`` at ``n_checkpoints`` ticks after the first contact by
+    fitting a GPIS to the data prefix recorded by then (host-side; one unbatched run).
+
+    Args:
+        scene: the run's scene (its ``shape`` is the ground truth).
+        config: the run's configuration (unused; kept for symmetry with the loops).
+        res: one run's result.
+        n_checkpoints: ticks from the first sensed contact to the end, evenly spaced.
+        resolution: marching-cubes grid per axis of the extracted mesh.
+        samples: points sampled on the true surface (and on the mesh) for the Hausdorff
+            distance.
+        margin: bounds margin of the mesh grid around ``scene.shape`` [m].
+
+    Returns:
+        ``res`` with ``uncertainty`` (eq. 8, the surface average of the variance) and
+        ``hausdorff`` [m] filled at the checkpoints (NaN elsewhere, and everywhere unless the
+        run is ``ok``).
+    """
+    from jaxgpis import metrics, surface
+
+    n = np.asarray(res.n_points)
+    X, y = np.asarray(res.gp.X), np.asarray(res.gp.y)
+    U = np.full(n.shape, np.nan)
+    H = np.full(n.shape, np.nan)
+    first = np.flatnonzero(np.asarray(res.sensed))
+    if int(res.status) == OK and len(first):
+        ticks = np.unique(np.linspace(first[0], len(n) - 1, n_checkpoints).round().astype(int))
+        gp_p = res.gp.params
+        params = gpis.GPISParams(
+            float(gp_p.length_scale), float(gp_p.noise), float(gp_p.prior_mean), gp_p.kernel
+        )
+        bounds = scene.shape.bounds(margin)
+        truth = scene.shape.sample_surface(samples, 0)
+        for k in ticks:
+            st = gpis.fit(params, X[: n[k]], y[: n[k]])
+            mesh = surface.extract_mesh(st, bounds, resolution)
+            if not mesh.is_empty:
+                U[k] = surface.surface_average(mesh.vertices, mesh.faces, mesh.variance)
+                H[k] = metrics.hausdorff(mesh, truth, n_samples=samples)
+    return res._replace(uncertainty=U, hausdorff=H)
