@@ -1,5 +1,5 @@
-"""Throughput of physics exploration runs: batched MJX (jaxgpis.sim.rollout.batch_rollout) vs the
-same runs one after another on C MuJoCo with the same controller (jaxgpis.sim.rollout_c).
+"""Throughput of physics exploration runs: batched MJX (jaxgpis.sim.physics.mjx_loop) vs the same
+runs one after another on C MuJoCo with the same controller (jaxgpis.sim.physics.c_loop).
 
 Two scenes: the probe on a 0.2 m box (paper sec. VII-A) and the 7-joint arm on the salad bowl
 (upside down, restricted above 2 cm below its top by eq. 32; sec. VII-B). For each it reports
@@ -32,9 +32,8 @@ def _scene_and_config(robot: str, duration: float):
     import numpy as np
 
     from jaxgpis.shapes import Bowl, Box
-    from jaxgpis.sim.arm import arm_config
-    from jaxgpis.sim.rollout import RolloutConfig
-    from jaxgpis.sim.scenes import make_scene
+    from jaxgpis.sim.physics.config import RolloutConfig, arm_config
+    from jaxgpis.sim.physics.scene import make_scene
 
     if robot == "probe":
         scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
@@ -61,8 +60,9 @@ def _c_breakdown(scene, cfg, n_steps: int) -> dict[str, float]:
     import numpy as np
 
     from jaxgpis.control import limit_force_init
-    from jaxgpis.sim import _rollout_core as core
-    from jaxgpis.sim import rollout_c as rc
+    from jaxgpis.sim.physics.c_loop import jitted_controller
+    from jaxgpis.sim.physics.config import IK_EVERY, SLOW_EVERY
+    from jaxgpis.sim.physics.core import robot_of
 
     m, d = scene.mj_model, scene.make_mj_data()
     t0 = time.perf_counter()
@@ -72,8 +72,9 @@ def _c_breakdown(scene, cfg, n_steps: int) -> dict[str, float]:
     dtype = jnp.result_type(float)
     h = float(m.opt.timestep)
     c = dataclasses.replace(cfg.as_arrays(dtype), duration=0.0, capacity=None)
-    robot = core.robot_of(scene)
-    init_j, slow_j, ik_j, pd_j, _ = rc._jitted(robot, cfg.gp_capacity(h))
+    robot = robot_of(scene)
+    ctl = jitted_controller(robot, cfg.gp_capacity(h))
+    init_j, slow_j, ik_j, pd_j = ctl.init, ctl.slow, ctl.ik, ctl.pd
     slow, _ = init_j(c, jax.random.key(0))
     d = scene.make_mj_data()
     q, qd = d.qpos[scene.qpos_adr].copy(), d.qvel[scene.dof_adr].copy()
@@ -86,14 +87,14 @@ def _c_breakdown(scene, cfg, n_steps: int) -> dict[str, float]:
         np.asarray(u)
     pd_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    for _ in range(n_steps // core.IK_EVERY):
+    for _ in range(n_steps // IK_EVERY):
         qs, qds, n = ik_j(slow, c, q)
         np.asarray(qs)
     ik_s = time.perf_counter() - t0
     x = np.asarray(robot.pos(jnp.asarray(q)))
     slow_j(slow, c, x, f, np.zeros(3), scene.tip_radius)
     t0 = time.perf_counter()
-    for _ in range(n_steps // (core.IK_EVERY * core.SLOW_EVERY)):
+    for _ in range(n_steps // (IK_EVERY * SLOW_EVERY)):
         s2, sensed = slow_j(slow, c, x, f, np.zeros(3), scene.tip_radius)
         bool(sensed)
     slow_s = time.perf_counter() - t0
@@ -111,7 +112,7 @@ def _mjx_step_only(scene, batch: int, n_steps: int) -> dict[str, float]:
     import jax.numpy as jnp
     from mujoco import mjx
 
-    from jaxgpis.sim.rollout import compiler_options
+    from jaxgpis.sim.physics.mjx_loop import compiler_options
 
     m, d0 = scene.mjx_model, scene.make_mjx_data()
     d0 = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch,) + a.shape), d0)
@@ -132,8 +133,9 @@ def _mjx_step_only(scene, batch: int, n_steps: int) -> dict[str, float]:
 def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
     import numpy as np
 
-    from jaxgpis.sim.rollout import rollout_fn, stack_configs
-    from jaxgpis.sim.rollout_c import rollout_c
+    from jaxgpis.sim.physics.c_loop import rollout_c
+    from jaxgpis.sim.physics.config import stack_configs
+    from jaxgpis.sim.physics.mjx_loop import rollout_fn
 
     duration = 2.0 if args.quick else 4.0
     batches = (1, 8, 32) if args.quick else (1, 8, 32, 128)

@@ -39,20 +39,20 @@ ROLLOUT_DURATION = 2.0
 @pytest.fixture(scope="session")
 def scene():
     from jaxgpis.shapes import Box
-    from jaxgpis.sim.scenes import make_scene
+    from jaxgpis.sim.physics.scene import make_scene
 
     return make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
 
 
 @pytest.fixture(scope="session")
 def cfg():
-    from jaxgpis.sim.rollout import RolloutConfig
+    from jaxgpis.sim.physics.config import RolloutConfig
 
     return RolloutConfig(duration=ROLLOUT_DURATION)
 
 
 @pytest.fixture(scope="session")
 def run(scene, cfg):
-    from jaxgpis.sim.rollout import rollout
+    from jaxgpis.sim.physics.mjx_loop import rollout
 
     return jax.tree.map(np.asarray, rollout(scene, cfg, jax.random.key(1)))

@@ -17,9 +17,11 @@ import numpy as np
 import pytest
 
 from jaxgpis import shapes
-from jaxgpis.sim import arm, scenes
-from jaxgpis.sim._rollout_core import robot_of
-from jaxgpis.sim.rollout_c import rollout_c
+from jaxgpis.sim.physics import arm
+from jaxgpis.sim.physics.c_loop import rollout_c
+from jaxgpis.sim.physics.config import arm_config
+from jaxgpis.sim.physics.core import robot_of
+from jaxgpis.sim.physics.scene import make_scene
 
 DURATION = 8.0  # simulated seconds: ~0.7 s approach, then ~7 s of sliding
 Z_BELOW_TOP = 0.02  # z_limit this far below the dome's top [m]
@@ -34,14 +36,14 @@ def _dome():
 
 @pytest.fixture(scope="module")
 def dome_scene():
-    return scenes.make_scene(_dome(), "arm", arm_home_height=0.03)
+    return make_scene(_dome(), "arm", arm_home_height=0.03)
 
 
 @pytest.fixture(scope="module")
 def runs(dome_scene):
     top = float(dome_scene.shape.bounds()[1][2])
     z_limit = top - Z_BELOW_TOP
-    cfg = arm.arm_config(dome_scene, z_limit=z_limit, duration=DURATION)
+    cfg = arm_config(dome_scene, z_limit=z_limit, duration=DURATION)
     free = dataclasses.replace(cfg, z_limit=float("-inf"))
     limited = rollout_c(dome_scene, cfg, jax.random.key(0))
     unlimited = rollout_c(dome_scene, free, jax.random.key(0))
@@ -121,7 +123,7 @@ def test_normal_finding_reaches_the_desired_normal(dome_scene):
     # where the surface normal is n_d, without a complete model; here n_d is 30 deg off vertical
     n_d = np.array([0.5, 0.0, np.sqrt(0.75)])
     top = float(dome_scene.shape.bounds()[1][2])
-    cfg = arm.arm_config(
+    cfg = arm_config(
         dome_scene,
         z_limit=top - 0.04,
         duration=DURATION,
@@ -145,10 +147,10 @@ def test_mjx_arm_agrees_with_c_mujoco(dome_scene):
     # 1e-4 m over 3 s (contact chatter amplifies round-off later). Stated tolerances: 1e-6 m
     # until 1.5 s, 2 mm over the whole run.
     pytest.importorskip("mujoco.mjx")
-    from jaxgpis.sim.rollout import rollout
+    from jaxgpis.sim.physics.mjx_loop import rollout
 
     top = float(dome_scene.shape.bounds()[1][2])
-    cfg = arm.arm_config(dome_scene, z_limit=top - Z_BELOW_TOP, duration=3.0)
+    cfg = arm_config(dome_scene, z_limit=top - Z_BELOW_TOP, duration=3.0)
     r = jax.tree.map(np.asarray, rollout(dome_scene, cfg, jax.random.key(0)))
     rc = rollout_c(dome_scene, cfg, jax.random.key(0))
     err = np.linalg.norm(r.tip - rc.tip, axis=1)

@@ -1,6 +1,7 @@
-"""Physics exploration runs (jaxgpis.sim.rollout): MJX vs C MuJoCo, contact keeping, recovery,
-batching, isolation of diverged runs. One short scene (probe 5 cm in front of a 0.2 m box, 2 s of
-simulated time) so that the two compilations (single and batch of 8) are shared by all tests."""
+"""Physics exploration runs (jaxgpis.sim.physics.mjx_loop, c_loop): MJX vs C MuJoCo, contact
+keeping, recovery, batching, isolation of diverged runs. One short scene (probe 5 cm in front of a
+0.2 m box, 2 s of simulated time) so that the two compilations (single and batch of 8) are shared
+by all tests."""
 
 import dataclasses
 
@@ -10,11 +11,9 @@ import pytest
 
 pytest.importorskip("mujoco.mjx")
 
-from jaxgpis.sim.rollout import (  # noqa: E402
-    add_metrics,
-    rollout,
-)
-from jaxgpis.sim.rollout_c import rollout_c  # noqa: E402
+from jaxgpis.sim.physics.c_loop import rollout_c  # noqa: E402
+from jaxgpis.sim.physics.mjx_loop import rollout  # noqa: E402
+from jaxgpis.sim.physics.result import add_metrics  # noqa: E402
 
 DURATION = 2.0
 
@@ -78,7 +77,7 @@ def test_metrics_at_checkpoints(scene, cfg, run):
 def test_rollout_rejects_unknown_robots(cfg):
     from types import SimpleNamespace
 
-    from jaxgpis.sim.rollout import compiler_options
+    from jaxgpis.sim.physics.mjx_loop import compiler_options
 
     fake = SimpleNamespace(robot="gripper")
     with pytest.raises(ValueError, match="'probe' and 'arm'"):

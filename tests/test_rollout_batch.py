@@ -1,5 +1,5 @@
-"""Batched physics exploration runs (jaxgpis.sim.rollout.batch_rollout): vmap vs single runs,
-isolation of a diverged run, no_contact. Same scene/config as tests/test_rollout.py."""
+"""Batched physics exploration runs (jaxgpis.sim.physics.mjx_loop.batch_rollout): vmap vs single
+runs, isolation of a diverged run, no_contact. Same scene/config as tests/test_rollout.py."""
 
 import dataclasses
 
@@ -9,12 +9,8 @@ import pytest
 
 pytest.importorskip("mujoco.mjx")
 
-from jaxgpis.sim.rollout import (  # noqa: E402
-    batch_rollout,
-    probe_controller_params,
-    rollout,
-    stack_configs,
-)
+from jaxgpis.sim.physics.config import probe_controller_params, stack_configs  # noqa: E402
+from jaxgpis.sim.physics.mjx_loop import batch_rollout, rollout  # noqa: E402
 
 DURATION = 2.0
 

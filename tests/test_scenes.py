@@ -12,7 +12,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from jaxgpis import shapes as S  # noqa: E402
-from jaxgpis.sim import scenes  # noqa: E402
+from jaxgpis.sim.physics.scene import make_scene  # noqa: E402
+from jaxgpis.sim.physics.sensing import (  # noqa: E402
+    contact_force,
+    contact_force_mj,
+    contact_force_mjx,
+)
 
 BOX = S.Box(size=(0.5, 0.5, 0.25), position=(0.0, 0.0, 0.125))
 # pieces vs the Bowl SDF surface: measured max 1.7 mm (piece corners, 5 rings, elliptic bowl)
@@ -96,7 +101,7 @@ def _union_sdf(m, d, geoms, X):
 
 @pytest.mark.parametrize("name", list(SHAPES))
 def test_every_shape_loads_in_mujoco_and_mjx(name):
-    scene = scenes.make_scene(SHAPES[name])
+    scene = make_scene(SHAPES[name])
     m = scene.mj_model
     assert isinstance(m, mujoco.MjModel) and scene.xml.startswith("<mujoco")
     assert mujoco.MjModel.from_xml_string(scene.xml).ngeom == m.ngeom
@@ -115,7 +120,7 @@ def test_every_shape_loads_in_mujoco_and_mjx(name):
 
 def test_arm_with_bowl_loads_and_home_is_above_the_bowl():
     bowl = S.Bowl(position=(0.1, -0.05, 0.7))
-    scene = scenes.make_scene(bowl, "arm")
+    scene = make_scene(bowl, "arm")
     m = scene.mj_model
     assert scene.n_joints == 7 and m.nu == 7 and len(scene.actuator_ids) == 7
     assert np.all(m.jnt_limited[m.dof_jntid[scene.dof_adr]] == 1)
@@ -134,7 +139,7 @@ def test_arm_with_bowl_loads_and_home_is_above_the_bowl():
 
 
 def test_tip_site_and_probe_joints():
-    scene = scenes.make_scene(BOX, tip_radius=0.015, probe_start=(0.6, 0.1, 0.2))
+    scene = make_scene(BOX, tip_radius=0.015, probe_start=(0.6, 0.1, 0.2))
     m, d = scene.mj_model, scene.make_mj_data()
     np.testing.assert_allclose(d.site_xpos[scene.tip_site], d.geom_xpos[scene.tip_geom])
     np.testing.assert_allclose(m.geom_size[scene.tip_geom, 0], 0.015)
@@ -151,7 +156,7 @@ def test_tip_site_and_probe_joints():
 
 def test_box_and_sphere_surfaces_by_ray():
     box = S.Box(size=(0.4, 0.3, 0.2), position=(0.1, 0.2, 0.3), rotation=_rot_z(np.pi / 6))
-    scene = scenes.make_scene(box)
+    scene = make_scene(box)
     d = scene.make_mj_data()
     for axis in range(3):
         u = box.rotation[:, axis]
@@ -168,7 +173,7 @@ def test_box_and_sphere_surfaces_by_ray():
     np.testing.assert_allclose(1.0 - dist, lo[2], atol=1e-9)
 
     sphere = SHAPES["sphere"]
-    scene = scenes.make_scene(sphere)
+    scene = make_scene(sphere)
     d = scene.make_mj_data()
     for u in np.eye(3)[:2]:
         dist, _ = _ray(scene, d, sphere.position + u, -u)
@@ -177,7 +182,7 @@ def test_box_and_sphere_surfaces_by_ray():
 
 def test_mesh_is_placed_as_given_and_nonconvex_warns():
     mesh = _cube_mesh(0.1, position=(0.3, 0.0, 0.5), rotation=_rot_z(0.3))
-    scene = scenes.make_scene(mesh, table=False)
+    scene = make_scene(mesh, table=False)
     d = scene.make_mj_data()
     u = mesh.rotation[:, 0]
     dist, gid = _ray(scene, d, mesh.position + u, -u)
@@ -185,15 +190,15 @@ def test_mesh_is_placed_as_given_and_nonconvex_warns():
     np.testing.assert_allclose(dist, 0.9, atol=1e-9)
     assert scene.mj_model.geom_margin[gid] == 0
     with pytest.warns(UserWarning, match="convex"):
-        scenes.make_scene(_l_mesh())
+        make_scene(_l_mesh())
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        scenes.make_scene(_cube_mesh())
+        make_scene(_cube_mesh())
 
 
 def test_bowl_pieces_follow_the_bowl_surface():
     bowl = S.Bowl(position=(0.1, 0.2, 0.3), rotation=_rot_z(0.7))
-    scene = scenes.make_scene(bowl)
+    scene = make_scene(bowl)
     m, d = scene.mj_model, scene.make_mj_data()
     assert 48 <= len(scene.object_geoms) <= 128
     assert np.all(m.geom_type[scene.object_geoms] == mujoco.mjtGeom.mjGEOM_BOX)
@@ -210,7 +215,7 @@ def test_bowl_pieces_follow_the_bowl_surface():
 
 def test_torus_capsules_follow_the_torus_surface():
     torus = S.Torus(0.15, 0.05, position=(0.0, 0.0, 0.05))
-    scene = scenes.make_scene(torus, torus_segments=24)
+    scene = make_scene(torus, torus_segments=24)
     m, d = scene.mj_model, scene.make_mj_data()
     assert len(scene.object_geoms) == 24
     err = _union_sdf(m, d, scene.object_geoms, torus.sample_surface(3000, 1))
@@ -220,7 +225,7 @@ def test_torus_capsules_follow_the_torus_surface():
 def test_push_into_box_contact_force_mujoco_vs_mjx():
     """Constant -x force on the probe pressed against the box face: C MuJoCo vs MJX."""
     n_steps, push = 150, 5.0
-    near = scenes.make_scene(BOX, probe_start=(0.25 + 0.01 + 0.002, 0.05, 0.15))
+    near = make_scene(BOX, probe_start=(0.25 + 0.01 + 0.002, 0.05, 0.15))
     m = near.mj_model
     ctrl = np.zeros(m.nu)
     ctrl[near.actuator_ids[0]] = -push
@@ -235,10 +240,10 @@ def test_push_into_box_contact_force_mujoco_vs_mjx():
     for _ in range(n_steps):
         mujoco.mj_step(m, d_near)
         mujoco.mj_step(m, d_far)
-    f_mj, on_mj = scenes.contact_force_mj(near, d_near)
+    f_mj, on_mj = contact_force_mj(near, d_near)
     assert on_mj and f_mj[0] > 1.0  # the box pushes the tip back, along +x
     np.testing.assert_allclose(f_mj, [push, 0, 0], atol=0.05)  # equilibrium
-    f_far, on_far = scenes.contact_force_mj(near, d_far)
+    f_far, on_far = contact_force_mj(near, d_far)
     assert not on_far and np.all(f_far == 0)
 
     mx = near.mjx_model
@@ -247,7 +252,7 @@ def test_push_into_box_contact_force_mujoco_vs_mjx():
 
     def body(d, _):
         d = mjx.step(mx, d)
-        return d, scenes.contact_force_mjx(near, mx, d)[0]
+        return d, contact_force_mjx(near, mx, d)[0]
 
     rollout = jax.jit(lambda d: jax.lax.scan(body, d, None, length=n_steps))
     end_near, forces_near = rollout(d_near_x)
@@ -259,30 +264,80 @@ def test_push_into_box_contact_force_mujoco_vs_mjx():
     assert np.all(np.asarray(forces_far) == 0)
     # pure and vmappable outside the scan as well
     both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), end_near, end_far)
-    f_mjx, on_mjx = jax.vmap(lambda d: scenes.contact_force_mjx(near, mx, d))(both)
+    f_mjx, on_mjx = jax.vmap(lambda d: contact_force_mjx(near, mx, d))(both)
     np.testing.assert_allclose(np.asarray(f_mjx[0]), f_mj, atol=1e-3)
     np.testing.assert_array_equal(np.asarray(f_mjx[1]), 0.0)
     assert bool(on_mjx[0]) and not bool(on_mjx[1])
-    f_disp, _ = scenes.contact_force(near, m, d_near)
+    f_disp, _ = contact_force(near, m, d_near)
     np.testing.assert_array_equal(f_disp, f_mj)
 
 
 def test_far_tip_has_no_contact():
     for shape in (SHAPES["bowl"], SHAPES["torus"]):
-        scene = scenes.make_scene(shape)
+        scene = make_scene(shape)
         d = scene.make_mj_data()
         for _ in range(20):
             mujoco.mj_step(scene.mj_model, d)
-        f, on = scenes.contact_force_mj(scene, d)
+        f, on = contact_force_mj(scene, d)
         assert not on and np.all(f == 0)
 
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="robot"):
-        scenes.make_scene(BOX, "hand")
+        make_scene(BOX, "hand")
     with pytest.raises(ValueError, match="probe_start"):
-        scenes.make_scene(BOX, probe_start=(1.0, 2.0))
+        make_scene(BOX, probe_start=(1.0, 2.0))
     with pytest.raises(ValueError, match="unsupported shape"):
-        scenes.make_scene(object.__new__(S.Shape))
+        make_scene(object.__new__(S.Shape))
     with pytest.raises(ValueError, match="positive"):
-        scenes.make_scene(BOX, tip_radius=0.0)
+        make_scene(BOX, tip_radius=0.0)
+
+
+def test_old_module_paths_reexport_the_physics_names():
+    """jaxgpis.sim.scenes / rollout / rollout_c / arm / _rollout_core are shims over
+    jaxgpis.sim.physics: every name they had is still there and is the same object."""
+    import importlib
+
+    import jaxgpis.sim as sim
+    from jaxgpis.sim import physics
+    from jaxgpis.sim.physics import arm as arm_mod
+    from jaxgpis.sim.physics import c_loop, config, core, mjx_loop, objects, result, scene
+    from jaxgpis.sim.physics import sensing as sens
+
+    where = {
+        "scenes": {
+            scene: "DEEP_CHAIN_COMPILER_OPTIONS Scene make_scene",
+            objects: "bowl_pieces torus_capsules",
+            sens: "contact_force contact_force_mj contact_force_mjx tip_position",
+        },
+        "rollout": {
+            config: "IK_EVERY SLOW_EVERY RolloutConfig probe_controller_params stack_configs",
+            core: "filter_force ik_refs pd robot_of slow_init slow_tick",
+            mjx_loop: "ARM_CPU_COMPILER_OPTIONS batch_rollout compiler_options rollout "
+            "rollout_fn stats_update",
+            result: "DIVERGED NO_CONTACT OK STATUS_NAMES RolloutResult add_metrics",
+            sens: "tip_contact_mjx",
+        },
+        "rollout_c": {c_loop: "rollout_c", sens: "tip_contact_mj", result: "RolloutResult"},
+        "arm": {
+            arm_mod: "ArmKinematics approach_direction arm_controller_params arm_ik "
+            "arm_kinematics first_surface_point forward_kinematics",
+            config: "arm_config",
+        },
+        "_rollout_core": {
+            config: "IK_EVERY SLOW_EVERY RolloutConfig probe_controller_params",
+            core: "Robot Slow acquisition_of filter_force gp_params ik_refs normal_estimate pd "
+            "robot_of slow_init slow_tick",
+            result: "DIVERGED NO_CONTACT OK STATUS_NAMES",
+        },
+    }
+    for old, homes in where.items():
+        shim = importlib.import_module(f"jaxgpis.sim.{old}")
+        names = [n for names in homes.values() for n in names.split()]
+        assert sorted(shim.__all__) == sorted(names), old
+        for mod, ns in homes.items():
+            for n in ns.split():
+                assert getattr(shim, n) is getattr(mod, n), (old, n)
+    assert importlib.import_module("jaxgpis.sim.scenes").Robot is scene.RobotName
+    for n in sim.__all__:  # the lazy names of jaxgpis.sim
+        assert getattr(sim, n) is getattr(physics, n)

@@ -4,7 +4,7 @@
 
 from jaxgpis.sim.physics.objects import bowl_pieces, torus_capsules
 from jaxgpis.sim.physics.scene import DEEP_CHAIN_COMPILER_OPTIONS, Scene, make_scene
-from jaxgpis.sim.physics.scene import RobotName as Robot
+from jaxgpis.sim.physics.scene import RobotName as Robot  # noqa: F401 (the old type alias)
 from jaxgpis.sim.physics.sensing import (
     contact_force,
     contact_force_mj,
@@ -14,7 +14,6 @@ from jaxgpis.sim.physics.sensing import (
 
 __all__ = [
     "DEEP_CHAIN_COMPILER_OPTIONS",
-    "Robot",
     "Scene",
     "bowl_pieces",
     "contact_force",
