@@ -1,0 +1,353 @@
+"""Physics exploration runs in MJX: the paper's sliding controller, GPIS and greedy strategy in one
+jitted ``lax.scan``, batched over configurations with ``vmap`` (paper sec. V, VII).
+
+One run is three nested scans: a 5 Hz scan (sensing, ``jaxgpis.add``, greedy direction, eq. 28)
+over a 100 Hz scan (``control.sliding_ik``) over 10 physics steps (``control.sliding_pd`` at the
+scene timestep, then ``mjx.step``). Sensing follows the paper's robot: contact when the tip force
+exceeds ``contact_threshold`` (1 N); the contact point is the tip centre minus the tip radius
+along the contact normal (``c = 0``); out of contact the tip centre is free space (``c = 1``) if it
+is farther than ``free_margin`` from the last contact. Before the first contact the normal-velocity
+task drives the probe along ``start_direction`` at ``v_approach``; exploration takes over from the
+first recorded contact. A run whose state becomes non-finite is frozen and flagged ``diverged``;
+one that never touches anything reports ``no_contact``.
+
+Robots: the probe (``make_scene(shape)``) and the 7-joint arm (``make_scene(shape, "arm")``, the
+paper's robot experiment: joint-limit and tool-down tasks, see :mod:`jaxgpis.sim.physics.arm`;
+configure it with :func:`jaxgpis.sim.physics.config.arm_config`). On CPU the arm's program is
+compiled with :data:`ARM_CPU_COMPILER_OPTIONS` (XLA:CPU's legacy fusion emitters): with the
+default (new MLIR) emitters, ``mjx.step`` of the 8-deep kinematic tree inside a loop nested in
+another loop runs ~100x slower (21 env-steps/s instead of ~6,600 for one run; turning fusion off
+altogether, the earlier workaround, gives ~270).
+
+Example::
+
+    scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0, 0))
+    cfg = RolloutConfig(duration=2.0)
+    res = rollout(scene, cfg, jax.random.key(0))
+    batch = batch_rollout(scene, stack_configs([cfg, cfg2]), jax.random.split(key, 2))
+
+The loop's pieces are :mod:`~jaxgpis.sim.physics.core` (controller, sensing, GP update), its
+carries the NamedTuples :class:`PhysicsCarry`, :class:`IKCarry`, :class:`SlowCarry` and its
+per-tick records :class:`IKRecord`, :class:`SlowRecord`. The C MuJoCo loop with the same
+controller is :func:`jaxgpis.sim.physics.c_loop.rollout_c`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgpis.control import LimitForceState, limit_force_init
+from jaxgpis.sim.physics.config import IK_EVERY, SLOW_EVERY, RolloutConfig
+from jaxgpis.sim.physics.core import (
+    Slow,
+    check_scene,
+    filter_force,
+    ik_refs,
+    pd,
+    robot_of,
+    slow_init,
+    slow_tick,
+)
+from jaxgpis.sim.physics.result import DIVERGED, NO_CONTACT, OK, RolloutResult, add_metrics
+from jaxgpis.sim.physics.scene import DEEP_CHAIN_COMPILER_OPTIONS
+from jaxgpis.sim.physics.sensing import tip_contact_mjx
+
+if TYPE_CHECKING:  # pragma: no cover
+    from mujoco import mjx
+
+    from jaxgpis.sim.physics.scene import Scene
+
+__all__ = [
+    "ARM_CPU_COMPILER_OPTIONS",
+    "ContactStats",
+    "IKCarry",
+    "IKRecord",
+    "PhysicsCarry",
+    "SlowCarry",
+    "SlowRecord",
+    "batch_rollout",
+    "compiler_options",
+    "rollout",
+    "rollout_fn",
+    "stats_init",
+    "stats_update",
+]
+
+
+class ContactStats(NamedTuple):
+    """Contact statistics over the physics steps of a run (all () arrays)."""
+
+    touched: jax.Array  # bool: the force has exceeded the threshold at least once
+    t_first: jax.Array  # time of the first touch [s] (inf before it)
+    n_after: jax.Array  # physics steps since (and including) the first touch
+    n_contact: jax.Array  # physics steps in contact
+    f_sum: jax.Array  # sum of the force norm over the steps in contact [N]
+    f_peak: jax.Array  # largest force norm since the first touch [N]
+    pen: jax.Array  # deepest penetration [m]
+
+
+def stats_init(dtype: Any) -> ContactStats:
+    """Statistics before the first physics step."""
+    z = jnp.zeros((), dtype)
+    return ContactStats(jnp.asarray(False), jnp.asarray(jnp.inf, dtype), z, z, z, z, z)
+
+
+def stats_update(
+    s: ContactStats, fn: jax.Array, pen: jax.Array, thr: jax.Array, time: jax.Array
+) -> ContactStats:
+    """Per physics step: contact statistics for the force norm ``fn``, penetration ``pen``,
+    contact threshold ``thr`` and simulation time ``time`` (all ())."""
+    inc = fn > thr
+    touched = s.touched | inc
+    a = touched.astype(fn.dtype)
+    return ContactStats(
+        touched,
+        jnp.where(inc & ~s.touched, time, s.t_first),
+        s.n_after + a,
+        s.n_contact + inc.astype(fn.dtype),
+        s.f_sum + jnp.where(inc, fn, 0.0),
+        jnp.maximum(s.f_peak, a * fn),
+        jnp.maximum(s.pen, pen),
+    )
+
+
+class PhysicsCarry(NamedTuple):
+    """State of the 1 kHz loop (physics + PD + force sensor)."""
+
+    data: mjx.Data
+    limit_force: LimitForceState  # eq. 23's integrator
+    force: jax.Array  # (3,) filtered tip force
+    stats: ContactStats
+
+
+class IKCarry(NamedTuple):
+    """State of the 100 Hz loop."""
+
+    physics: PhysicsCarry
+    travel: jax.Array  # () tip path length since the first recorded contact [m]
+
+
+class SlowCarry(NamedTuple):
+    """State of the 5 Hz loop."""
+
+    physics: PhysicsCarry
+    travel: jax.Array  # () as in IKCarry
+    slow: Slow  # GP and exploration bookkeeping
+    diverged: jax.Array  # () bool: the state became non-finite (the run is frozen since)
+
+
+class IKRecord(NamedTuple):
+    """What a 100 Hz tick records (at its end)."""
+
+    tip: jax.Array  # (3,) tip centre
+    force: jax.Array  # () filtered force norm [N]
+    in_contact: jax.Array  # () bool, force > threshold
+    q: jax.Array  # (n,) joint positions
+
+
+class SlowRecord(NamedTuple):
+    """What a 5 Hz tick records (after its sensing)."""
+
+    t: jax.Array  # () time [s]
+    travel: jax.Array  # () path length so far [m]
+    n_points: jax.Array  # () GPIS data points
+    sensed: jax.Array  # () bool, contact sensed
+    query: jax.Array  # (3,) point the strategy's step was computed at
+    target: jax.Array  # (3,) query + step (eq. 28)
+
+
+def _run_one(
+    m: mjx.Model,
+    d0: mjx.Data,
+    cfg: RolloutConfig,
+    key: jax.Array,
+    *,
+    scene: Scene,
+    n_slow: int,
+    capacity: int,
+) -> RolloutResult:
+    from mujoco import mjx
+
+    dtype = d0.qpos.dtype
+    cfg = cfg.as_arrays(dtype)
+    qa, da = np.asarray(scene.qpos_adr), np.asarray(scene.dof_adr)
+    act = np.asarray(scene.actuator_ids)
+    h = float(scene.mj_model.opt.timestep)
+    robot = robot_of(scene)
+    slow, offset = slow_init(cfg, key, capacity, dtype)
+    d = d0.replace(qpos=d0.qpos.at[qa].add(robot.task_to_joint(d0.qpos[qa], offset)))
+    slow = slow._replace(origin=robot.pos(d.qpos[qa]))
+    thr = cfg.contact_threshold
+
+    def physics(c: PhysicsCarry, qs, qds, n) -> PhysicsCarry:
+        d = c.data
+        u, lf = pd(d.qpos[qa], d.qvel[da], qs, qds, n, c.limit_force, c.force, cfg, h, robot)
+        d = mjx.step(m, d.replace(ctrl=d.ctrl.at[act].set(u)))
+        raw, _, pen = tip_contact_mjx(scene, m, d)
+        force = filter_force(c.force, raw, cfg, h)
+        st = stats_update(c.stats, jnp.linalg.norm(force), pen, thr, d.time)
+        return PhysicsCarry(d, lf, force, st)
+
+    def ik_tick(carry: IKCarry, k: jax.Array, slow: Slow) -> tuple[IKCarry, IKRecord]:
+        d = carry.physics.data
+        kick = jnp.where(k == cfg.kick_tick, 1.0, 0.0) * cfg.kick_velocity
+        d = d.replace(qvel=d.qvel.at[da].add(robot.task_to_joint(d.qpos[qa], kick)))
+        x0 = robot.pos(d.qpos[qa])
+        qs, qds, n = ik_refs(slow, cfg, d.qpos[qa], robot)
+        c = carry.physics._replace(data=d)
+        c = jax.lax.fori_loop(0, IK_EVERY, lambda _, c: physics(c, qs, qds, n), c)
+        q1 = c.data.qpos[qa]
+        x1 = robot.pos(q1)
+        travel = carry.travel + jnp.where(slow.contacted, jnp.linalg.norm(x1 - x0), 0.0)
+        fn = jnp.linalg.norm(c.force)
+        return IKCarry(c, travel), IKRecord(x1, fn, fn > thr, q1)
+
+    def slow_step(carry: SlowCarry, j: jax.Array) -> tuple[SlowCarry, tuple[SlowRecord, IKRecord]]:
+        c = carry.physics
+        d = c.data
+        _, cn, _ = tip_contact_mjx(scene, m, d)
+        tip0 = robot.pos(d.qpos[qa])
+        slow2, sensed = slow_tick(carry.slow, cfg, tip0, c.force, cn, scene.tip_radius)
+        ks = j * SLOW_EVERY + jnp.arange(SLOW_EVERY)
+        ik0 = IKCarry(c, carry.travel)
+        ik, rec = jax.lax.scan(lambda cc, k: ik_tick(cc, k, slow2), ik0, ks)
+        d2 = ik.physics.data
+        finite = jnp.all(jnp.isfinite(d2.qpos)) & jnp.all(jnp.isfinite(d2.qvel))
+        finite = finite & jnp.isfinite(ik.physics.limit_force.integral)
+        bad = carry.diverged | ~finite
+        # a diverged run keeps its last finite state (and records it)
+        new = (ik.physics, ik.travel, slow2)
+        old = (c, carry.travel, carry.slow)
+        kept = jax.tree.map(lambda a, b: jnp.where(bad, b, a), new, old)
+        rec = IKRecord(
+            tip=jnp.where(bad, tip0, rec.tip),
+            force=jnp.where(bad, 0.0, rec.force),
+            in_contact=rec.in_contact & ~bad,
+            q=jnp.where(bad, d.qpos[qa], rec.q),
+        )
+        out = SlowRecord(
+            d.time, carry.travel, slow2.gp.n, sensed, slow2.query, slow2.query + slow2.direction
+        )
+        return SlowCarry(*kept, bad), (out, rec)
+
+    c0 = PhysicsCarry(d, limit_force_init(dtype), jnp.zeros(3, dtype), stats_init(dtype))
+    carry0 = SlowCarry(c0, jnp.zeros((), dtype), slow, jnp.asarray(False))
+    last, (outs, recs) = jax.lax.scan(slow_step, carry0, jnp.arange(n_slow))
+    return _finish(last, outs, recs)
+
+
+def _finish(last: SlowCarry, outs: SlowRecord, recs: IKRecord) -> RolloutResult:
+    """The result from the final carry and the (n_slow,) / (n_slow, SLOW_EVERY) records."""
+    st, slow = last.physics.stats, last.slow
+    recs = IKRecord(*(a.reshape(-1, *a.shape[2:]) for a in recs))
+    bad = last.diverged
+    status = jnp.where(bad, DIVERGED, jnp.where(slow.contacted, OK, NO_CONTACT)).astype(jnp.int32)
+    nan = jnp.full(outs.t.shape, jnp.nan, outs.t.dtype)
+    return RolloutResult(
+        status=status,
+        t=outs.t,
+        travel=outs.travel,
+        n_points=outs.n_points,
+        uncertainty=nan,
+        hausdorff=nan,
+        sensed=outs.sensed,
+        contact_fraction=st.n_contact / jnp.maximum(st.n_after, 1),
+        peak_force=st.f_peak,
+        mean_force=st.f_sum / jnp.maximum(st.n_contact, 1),
+        max_penetration=st.pen,
+        first_contact_time=st.t_first,
+        tip=recs.tip,
+        force=recs.force,
+        in_contact=recs.in_contact,
+        q=recs.q,
+        query=outs.query,
+        target=outs.target,
+        gp=slow.gp,
+    )
+
+
+#: XLA options for the arm's rollouts on CPU. Measured here (one run of the arm on the bowl,
+#: float32): default options 21 env-steps/s (compile 96 s); ``xla_disable_hlo_passes=fusion``
+#: 272 (131 s); these 6,585 (26 s). The slowdown is specific to deep kinematic trees inside
+#: nested loops: the same ``mjx.step`` in a flat ``lax.scan`` runs at ~6,500 steps/s with the
+#: defaults, and the probe (depth 2) is unaffected.
+ARM_CPU_COMPILER_OPTIONS: dict[str, Any] = dict(DEEP_CHAIN_COMPILER_OPTIONS)
+
+
+def compiler_options(scene: Scene, batched: bool = False) -> dict[str, Any] | None:
+    """XLA options a run of ``scene`` is compiled with: :data:`ARM_CPU_COMPILER_OPTIONS` for the
+    arm on CPU (batched or not), else None (XLA's defaults)."""
+    del batched  # the same for one run and for a batch
+    if scene.robot == "arm" and jax.default_backend() == "cpu":
+        return dict(ARM_CPU_COMPILER_OPTIONS)
+    return None
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(scene: Scene, n_slow: int, capacity: int, batched: bool) -> Any:
+    f = functools.partial(_run_one, scene=scene, n_slow=n_slow, capacity=capacity)
+    if batched:
+        f = jax.vmap(f, in_axes=(None, None, 0, 0))
+    return jax.jit(f, compiler_options=compiler_options(scene, batched))
+
+
+def _prepare(scene: Scene, config: RolloutConfig) -> tuple[mjx.Data, int, int, Any]:
+    check_scene(scene)
+    h = float(scene.mj_model.opt.timestep)
+    n_slow, cap = config.n_slow(h), config.gp_capacity(h)
+    dtype = jnp.result_type(float)
+    d0 = scene.make_mjx_data()
+    return d0, n_slow, cap, dtype
+
+
+def rollout_fn(scene: Scene, config: RolloutConfig, batched: bool = False) -> tuple[Any, mjx.Data]:
+    """(jitted f, args builder): ``f(scene.mjx_model, d0, cfg, key)`` for timing/compilation."""
+    d0, n_slow, cap, _ = _prepare(scene, config)
+    return _compiled(scene, n_slow, cap, batched), d0
+
+
+def rollout(
+    scene: Scene, config: RolloutConfig, key: jax.Array, *, metrics: bool = False, **metric_kw: Any
+) -> RolloutResult:
+    """One exploration run in MJX (jitted; compiled once per scene and static config fields).
+
+    Args:
+        scene: a probe or arm :class:`~jaxgpis.sim.physics.scene.Scene`.
+        config: :class:`RolloutConfig` (scalar leaves).
+        key: ``jax.random`` key (start jitter, first tangent direction).
+        metrics: compute ``uncertainty``/``hausdorff`` at checkpoints (host-side, slow).
+        **metric_kw: passed to :func:`~jaxgpis.sim.physics.result.add_metrics`.
+
+    Returns:
+        :class:`RolloutResult` (numpy-convertible arrays).
+    """
+    d0, n_slow, cap, dtype = _prepare(scene, config)
+    cfg = config.as_arrays(dtype)
+    res = _compiled(scene, n_slow, cap, False)(scene.mjx_model, d0, cfg, key)
+    return add_metrics(scene, config, res, **metric_kw) if metrics else res
+
+
+def batch_rollout(
+    scene: Scene,
+    configs: RolloutConfig,
+    keys: jax.Array,
+    *,
+    metrics: bool = False,
+    **metric_kw: Any,
+) -> RolloutResult:
+    """Many runs at once (``vmap``); ``configs`` from
+    :func:`~jaxgpis.sim.physics.config.stack_configs`, ``keys`` (B,)."""
+    d0, n_slow, cap, dtype = _prepare(scene, configs)
+    cfg = jax.tree.map(
+        lambda a: jnp.asarray(a, jnp.int32 if a.dtype.kind == "i" else dtype), configs
+    )
+    res = _compiled(scene, n_slow, cap, True)(scene.mjx_model, d0, cfg, keys)
+    if not metrics:
+        return res
+    runs = [add_metrics(scene, configs, res.take(i), **metric_kw) for i in range(len(keys))]
+    return jax.tree.map(lambda *xs: np.stack(xs), *runs)
