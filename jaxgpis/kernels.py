@@ -16,6 +16,8 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from jaxgpis.numerics import safe_sqrt
+
 Kernel = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
 
@@ -68,8 +70,7 @@ def matern52(x1: jax.Array, x2: jax.Array, length_scale: jax.Array) -> jax.Array
         Scalar covariance; ``k(x, x) = 1``.
     """
     d2 = _sqdist(x1, x2)
-    positive = d2 > 0
-    r = jnp.where(positive, jnp.sqrt(jnp.where(positive, d2, 1.0)), 0.0)
+    r = safe_sqrt(d2)
     s = jnp.sqrt(5.0).astype(r.dtype) * r / length_scale
     return (1.0 + s + 5.0 * d2 / (3.0 * length_scale**2)) * jnp.exp(-s)
 
@@ -82,8 +83,7 @@ squared_exponential.radial = lambda d2, l: jnp.exp(-0.5 * d2 / l**2)
 
 
 def _matern52_radial(d2, l):
-    positive = d2 > 0
-    r = jnp.where(positive, jnp.sqrt(jnp.where(positive, d2, 1.0)), 0.0)
+    r = safe_sqrt(d2)
     s = jnp.sqrt(5.0).astype(r.dtype) * r / l
     return (1.0 + s + 5.0 * d2 / (3.0 * l**2)) * jnp.exp(-s)
 
@@ -94,8 +94,7 @@ matern52.radial = _matern52_radial
 def _matern52_jets(d2, l):
     # closed forms in s = r^2 (autodiff of the profile would give 0 * inf at r = 0):
     # phi' = -(a^2 / 6)(1 + a r) e^{-a r}, phi'' = (a^4 / 12) e^{-a r}, a = sqrt(5) / l
-    positive = d2 > 0
-    r = jnp.where(positive, jnp.sqrt(jnp.where(positive, d2, 1.0)), 0.0)
+    r = safe_sqrt(d2)
     a = jnp.sqrt(5.0).astype(r.dtype) / l
     e = jnp.exp(-a * r)
     phi = (1.0 + a * r + a**2 * d2 / 3.0) * e

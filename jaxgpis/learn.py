@@ -52,7 +52,7 @@ import dataclasses
 import enum
 import math
 from collections.abc import Mapping
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -60,7 +60,17 @@ import optax
 from jax import lax
 from jax.scipy.linalg import cho_solve, solve_triangular
 
-from jaxgpis.gpis import GPISError, GPISParams, GPISState, Status, gram, prior_values
+from jaxgpis.gpis import (
+    GPISError,
+    GPISParams,
+    GPISState,
+    Status,
+    factorize,
+    gram,
+    prior_values,
+    valid_mask,
+)
+from jaxgpis.numerics import float_dtype, is_concrete
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -106,21 +116,9 @@ class FitResult(NamedTuple):
 # log marginal likelihood
 
 
-def _masked_gram(
-    params: GPISParams, X: jax.Array, mask: jax.Array | None, coef: jax.Array | None = None
-) -> jax.Array:
-    """``G = K + noise`` with masked rows/columns replaced by the identity."""
-    n = X.shape[0]
-    eye = jnp.eye(n, dtype=X.dtype)
-    G = gram(params, X, coef)
-    if mask is not None:
-        G = jnp.where(mask[:, None] & mask[None, :], G, eye)
-    return G
-
-
 def _float(X) -> jax.Array:
     X = jnp.asarray(X)
-    return X if jnp.issubdtype(X.dtype, jnp.floating) else X.astype(jnp.result_type(float))
+    return X.astype(float_dtype(X))
 
 
 @jax.custom_jvp
@@ -175,7 +173,7 @@ def log_marginal_likelihood(
     """
     X = _float(X)
     y = jnp.asarray(y, X.dtype)
-    G = _masked_gram(params, X, mask, coef)
+    G = gram(params, X, coef, mask)
     r = y - prior_values(params, coef, X.shape[0], X.dtype)
     if mask is None:
         n = jnp.asarray(X.shape[0], X.dtype)
@@ -184,10 +182,6 @@ def log_marginal_likelihood(
         r = jnp.where(mask, r, 0.0)
         n = jnp.sum(mask).astype(X.dtype)
     return _gaussian_lml(G, r) - 0.5 * n * _LOG_2PI
-
-
-def _valid_mask(state: GPISState) -> jax.Array:
-    return jnp.arange(state.capacity) < state.n
 
 
 def state_log_marginal_likelihood(state: GPISState, params: GPISParams | None = None) -> jax.Array:
@@ -205,8 +199,8 @@ def state_log_marginal_likelihood(state: GPISState, params: GPISParams | None = 
         Scalar LML.
     """
     if params is not None:
-        return log_marginal_likelihood(params, state.X, state.y, _valid_mask(state), state.coef)
-    valid = _valid_mask(state)
+        return log_marginal_likelihood(params, state.X, state.y, valid_mask(state), state.coef)
+    valid = valid_mask(state)
     logdiag = jnp.where(valid, jnp.log(jnp.where(valid, jnp.diagonal(state.Lt), 1.0)), 0.0)
     n = state.n.astype(state.dtype)
     return -0.5 * jnp.dot(state.w, state.w) - jnp.sum(logdiag) - 0.5 * n * _LOG_2PI
@@ -441,7 +435,7 @@ def fit_hyperparameters(
             f"fit_hyperparameters: optimizer must be 'lbfgs' or 'adam', got {optimizer!r}"
         )
     if isinstance(data, GPISState):
-        X, y, mask, coef = data.X, data.y, _valid_mask(data), data.coef
+        X, y, mask, coef = data.X, data.y, valid_mask(data), data.coef
         init = data.params if init is None else init
     else:
         if not isinstance(data, tuple | list) or len(data) not in (2, 3):
@@ -481,31 +475,14 @@ def fit_hyperparameters(
 # refactorisation
 
 
-def _is_concrete(*trees: Any) -> bool:
-    leaves = jax.tree_util.tree_leaves(trees)
-    return not any(isinstance(leaf, jax.core.Tracer) for leaf in leaves)
-
-
 def _refit_impl(state: GPISState, params: GPISParams) -> GPISState:
-    dtype = state.dtype
-    mask = _valid_mask(state)
-    G = _masked_gram(params, state.X, mask, state.coef)
-    L = jnp.linalg.cholesky(G)
-    diag = jnp.diagonal(L)
-    rtol = 100.0 * float(jnp.finfo(dtype).eps)
-    finite = jnp.isfinite(L).all() & jnp.isfinite(state.X).all() & jnp.isfinite(state.y).all()
-    ok = finite & jnp.all(diag**2 > rtol * jnp.diagonal(G))
-    prior = prior_values(params, state.coef, state.capacity, dtype)
-    r = jnp.where(mask, state.y - prior, 0.0)
-    Ls = jnp.where(ok, L, jnp.eye(state.capacity, dtype=dtype))
-    w = solve_triangular(Ls, r, lower=True)
-    status = jnp.where(finite, jnp.where(ok, Status.OK, Status.BAD_PIVOT), Status.NONFINITE)
+    f = factorize(params, state.X, state.y, state.coef, valid_mask(state))
     return state._replace(
-        Lt=jnp.where(ok, Ls.T, state.Lt),
-        w=jnp.where(ok, w, state.w),
-        params=_select(ok, params, state.params),
-        status=status.astype(jnp.int32),
-        n_rejected=state.n_rejected + (~ok).astype(jnp.int32),
+        Lt=jnp.where(f.ok, f.Lt, state.Lt),
+        w=jnp.where(f.ok, f.w, state.w),
+        params=_select(f.ok, params, state.params),
+        status=f.status,
+        n_rejected=state.n_rejected + (~f.ok).astype(jnp.int32),
     )
 
 
@@ -534,7 +511,7 @@ def refit(state: GPISState, params: GPISParams | None = None) -> GPISState:
         The refactorised state with ``params`` in the state's dtype.
     """
     params = (state.params if params is None else params).cast(state.dtype)
-    concrete = _is_concrete(state, params)
+    concrete = is_concrete(state, params)
     if not concrete and params.kernel != state.params.kernel:
         raise ValueError("refit: changing the kernel is host-side only (not inside jit)")
     if concrete:

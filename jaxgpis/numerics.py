@@ -13,10 +13,12 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
 __all__ = [
+    "chunked_map",
     "float_dtype",
     "is_concrete",
     "safe_norm",
@@ -128,3 +130,40 @@ def value_and_jacfwd(phi: Callable[[Array], Array], q: Array) -> tuple[Array, Ar
     basis = jnp.eye(q.shape[0], dtype=q.dtype)
     jac = jax.vmap(f_jvp, out_axes=-1)(basis)
     return y, jnp.reshape(jac, (-1, q.shape[0]))
+
+
+def chunked_map(fn: Callable[[Any], ArrayLike], X: ArrayLike, chunk: int) -> np.ndarray:
+    """Host-side: ``fn`` over fixed-size chunks of ``X``, concatenated (one compilation).
+
+    Every call gets exactly ``chunk`` rows (the last chunk is padded by repeating its last row,
+    and the padding is dropped from the result), so a jitted ``fn`` compiles once and memory
+    stays bounded by ``chunk``.
+
+    Args:
+        fn: batch function ``(chunk, ...) -> (chunk, ...)``, typically jitted.
+        X: ``(m, ...)`` inputs (converted with ``np.asarray``).
+        chunk: rows per call, ``>= 1``.
+
+    Returns:
+        ``(m, ...)`` numpy array of ``fn``'s outputs (its dtype and trailing shape; for
+        ``m = 0`` found by ``jax.eval_shape`` without evaluating ``fn``).
+    """
+    X = np.asarray(X)
+    chunk = int(chunk)
+    if chunk < 1:
+        raise ValueError(f"chunked_map: chunk must be >= 1, got {chunk}")
+    m = len(X)
+    if m == 0:
+        spec = jax.eval_shape(fn, jax.ShapeDtypeStruct((chunk, *X.shape[1:]), X.dtype))
+        return np.empty((0, *spec.shape[1:]), spec.dtype)
+    out = None
+    for s in range(0, m, chunk):
+        part = X[s : s + chunk]
+        k = len(part)
+        if k < chunk:
+            part = np.concatenate([part, np.repeat(part[-1:], chunk - k, axis=0)])
+        res = np.asarray(fn(part))
+        if out is None:
+            out = np.empty((m, *res.shape[1:]), res.dtype)
+        out[s : s + k] = res[:k]
+    return out

@@ -17,10 +17,21 @@ import jax.numpy as jnp
 import numpy as np
 from skimage import measure
 
-from jaxgpis.gpis import GPISError, GPISState, kappa_matrix, predict, resize, weights
+from jaxgpis.gpis import (
+    GPISError,
+    GPISState,
+    kappa_matrix,
+    predict,
+    resize,
+    valid_mask,
+    weights,
+)
 from jaxgpis.kernels import pairwise_sqdist
+from jaxgpis.numerics import chunked_map
 
-_CHUNK = 1024  # query points per compiled evaluation: stays in cache (see DESIGN.md)
+# Query points per compiled evaluation. Measured for the mean on a 128^3 grid at n = 1000
+# (float64, 2 cores): 1.4 s with chunks of ~1k points, 3.6-4 s with 4k-64k (out of cache).
+_CHUNK = 1024
 
 
 class SurfaceMesh(NamedTuple):
@@ -72,7 +83,7 @@ def _normal_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
         dk = jax.vmap(jax.vmap(jax.grad(radial), in_axes=(0, None)), in_axes=(0, None))(
             d2, p.length_scale
         )
-        c = jnp.where((jnp.arange(state.capacity) < state.n)[:, None], b[:, None] * dk, 0.0)
+        c = jnp.where(valid_mask(state)[:, None], b[:, None] * dk, 0.0)
         g = 2.0 * (X * jnp.sum(c, axis=0)[:, None] - c.T @ state.X)
     else:
         # each mean depends on its own point only: the gradient of the sum is the batch of grads
@@ -83,19 +94,6 @@ def _normal_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
 @jax.jit
 def _variance_chunk(state: GPISState, X: jax.Array) -> jax.Array:
     return predict(state, X)[1]
-
-
-def _chunked(fn, X: np.ndarray, chunk: int, out_dim: tuple = ()) -> np.ndarray:
-    """Apply a jitted ``fn(X_chunk)`` over fixed-size padded chunks (one compilation)."""
-    m = len(X)
-    out = np.empty((m, *out_dim), X.dtype)
-    for s in range(0, m, chunk):
-        part = X[s : s + chunk]
-        k = len(part)
-        if k < chunk:
-            part = np.concatenate([part, np.repeat(part[-1:], chunk - k, axis=0)])
-        out[s : s + k] = np.asarray(fn(part))[:k]
-    return out
 
 
 _weights_jit = jax.jit(weights)  # eager, Lt.T would be materialised before the solve
@@ -124,7 +122,7 @@ def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.n
     if len(pts) == 0:
         return np.zeros((0,), state.dtype)
     b = _weights_jit(state) if b is None else b
-    return _chunked(lambda P: _mean_chunk(state, b, P), pts, chunk)
+    return chunked_map(lambda P: _mean_chunk(state, b, P), pts, chunk)
 
 
 def evaluate_variance(state: GPISState, points, chunk: int = 2048) -> np.ndarray:
@@ -132,7 +130,7 @@ def evaluate_variance(state: GPISState, points, chunk: int = 2048) -> np.ndarray
     pts = np.asarray(points, dtype=state.dtype)
     if len(pts) == 0:
         return np.zeros((0,), state.dtype)
-    return _chunked(lambda P: _variance_chunk(state, P), pts, chunk)
+    return chunked_map(lambda P: _variance_chunk(state, P), pts, chunk)
 
 
 def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.ndarray:
@@ -141,7 +139,7 @@ def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK, b=None) -> n
     if len(pts) == 0:
         return np.zeros((0, state.dim), state.dtype)
     b = _weights_jit(state) if b is None else b
-    return _chunked(lambda P: _normal_chunk(state, b, P), pts, chunk, (state.dim,))
+    return chunked_map(lambda P: _normal_chunk(state, b, P), pts, chunk)
 
 
 def _grid_axes(bounds: np.ndarray, res: int, dtype) -> list[np.ndarray]:

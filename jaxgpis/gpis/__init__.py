@@ -1,0 +1,120 @@
+"""Gaussian process implicit surface (paper sec. III, eq. 2-6) with an incremental Cholesky factor.
+
+The model keeps, in fixed-capacity buffers, the inputs ``X``, targets ``y`` and the Cholesky
+factor of ``G = K + sigma_n^2 I``. The factor is stored *transposed* (the upper factor ``L^T`` in a
+row-major buffer): XLA:CPU hands LAPACK column-major matrices, and a row-major ``L^T`` is exactly a
+column-major ``L``, so every triangular solve is a free reinterpretation rather than an n x n copy
+(with a row-major ``L`` XLA inserts that transpose on every solve: 22.7 ms against 1.4 ms per solve
+at n = 2048 on 2 cores).
+Unused slots hold an identity block, so full-capacity solves are exact for the valid part and give
+zeros in the padding.
+
+Instead of the weights ``b = G^{-1}(y - m)`` the state keeps ``w = L^{-1}(y - m)``, which extends in
+O(n) when a row is appended, so :func:`add` costs one triangular solve.
+
+Every function is pure and works under ``jit`` and ``vmap``. Called eagerly (outside any
+transformation) the updates validate their input and raise :class:`GPISError`; inside ``jit`` they
+never raise: a rejected update returns the state unchanged except for ``status`` (a
+:class:`Status` code) and the ``n_rejected`` counter.
+
+Modules: :mod:`~jaxgpis.gpis.types` (status, errors, parameters, state),
+:mod:`~jaxgpis.gpis.validate` (eager checks, status selection), :mod:`~jaxgpis.gpis.factor`
+(construction, the batch factorisation, buffers), :mod:`~jaxgpis.gpis.update` (add, add_many,
+remove), :mod:`~jaxgpis.gpis.observations` (gradient and normal rows) and
+:mod:`~jaxgpis.gpis.predict` (mean, variance, gradients, normals).
+"""
+
+from jaxgpis.gpis.factor import (
+    Factorization,
+    default_capacity,
+    ensure_capacity,
+    factorize,
+    fit,
+    forward_solve,
+    gram,
+    init,
+    noise_variance,
+    prior_values,
+    resize,
+    valid_data,
+    valid_mask,
+    value_coef,
+    weights,
+)
+from jaxgpis.gpis.observations import (
+    add_gradient,
+    add_normal,
+    add_observations,
+    enable_gradients,
+    gradient_coef,
+    tangent_basis,
+)
+from jaxgpis.gpis.predict import (
+    kappa,
+    kappa_matrix,
+    mean,
+    mean_grad,
+    mean_hessian,
+    mean_with_weights,
+    normal,
+    predict,
+    variance,
+    variance_grad,
+)
+from jaxgpis.gpis.types import STATUS_MESSAGES, GPISError, GPISParams, GPISState, Status
+from jaxgpis.gpis.update import add, add_many, append_block, remove
+from jaxgpis.gpis.validate import first_failure, pivot_rtol
+from jaxgpis.kernels import Kernel, functional_covariance, get_kernel, kernel_vector
+
+#: Deprecated alias kept for ``jaxgpis.sim.kinematic`` until it uses ``jax.jit(add)``: under
+#: ``jit`` :func:`add` skips the eager validation and reports failure in ``status``.
+_add_impl = add
+
+__all__ = [
+    "STATUS_MESSAGES",
+    "Factorization",
+    "GPISError",
+    "GPISParams",
+    "GPISState",
+    "Kernel",
+    "Status",
+    "add",
+    "add_gradient",
+    "add_many",
+    "add_normal",
+    "add_observations",
+    "append_block",
+    "default_capacity",
+    "enable_gradients",
+    "ensure_capacity",
+    "factorize",
+    "first_failure",
+    "fit",
+    "forward_solve",
+    "functional_covariance",
+    "get_kernel",
+    "gradient_coef",
+    "gram",
+    "init",
+    "kappa",
+    "kappa_matrix",
+    "kernel_vector",
+    "mean",
+    "mean_grad",
+    "mean_hessian",
+    "mean_with_weights",
+    "noise_variance",
+    "normal",
+    "pivot_rtol",
+    "predict",
+    "prior_values",
+    "remove",
+    "resize",
+    "tangent_basis",
+    "valid_data",
+    "valid_mask",
+    "value_coef",
+    "variance",
+    "variance_grad",
+    "weights",
+]

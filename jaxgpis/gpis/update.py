@@ -1,0 +1,278 @@
+"""Incremental updates of the factor: append one row or a block, delete a row (downdate).
+
+Instead of the weights ``b = G^{-1}(y - m)`` the state keeps ``w = L^{-1}(y - m)``, which extends
+in O(n) when a row is appended, so :func:`add` costs one triangular solve (O(cap^2)). Called
+eagerly, each update validates its input and raises :class:`GPISError`; under ``jit`` it never
+raises: a rejected update returns the state unchanged except for ``status`` (a :class:`Status`
+code) and the ``n_rejected`` counter.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+from jax.scipy.linalg import solve_triangular
+
+from jaxgpis.gpis.factor import (
+    forward_solve,
+    gram,
+    prior_values,
+    valid_mask,
+    value_coef,
+)
+from jaxgpis.gpis.predict import kappa
+from jaxgpis.gpis.types import GPISError, GPISState, Status
+from jaxgpis.gpis.validate import (
+    NO_COEF_MESSAGE,
+    check_points,
+    first_failure,
+    guarded,
+    pivot_rtol,
+    require_room,
+)
+from jaxgpis.kernels import functional_covariance
+
+__all__ = ["add", "add_many", "append_block", "remove"]
+
+
+def _finish(old: GPISState, new: GPISState, status: jax.Array) -> GPISState:
+    return new._replace(
+        status=status.astype(jnp.int32),
+        n_rejected=old.n_rejected + (status != Status.OK).astype(jnp.int32),
+    )
+
+
+def add(state: GPISState, x, y) -> GPISState:
+    """Add one observation, appending a row to the Cholesky factor in O(cap^2) (one solve).
+
+    For an update loop, jit it with the state donated so the buffers are updated in place::
+
+        add_ = jax.jit(jaxgpis.add, donate_argnums=0)
+        state = add_(state, x, c)
+
+    Under ``jit`` the eager validation is skipped (only the static shape checks remain), so
+    ``jax.jit(add)`` is the non-raising update that reports failure in ``status``.
+
+    Args:
+        state: current state.
+        x: ``(d,)`` point.
+        y: scalar target (0 = contact, 1 = free space).
+
+    Returns:
+        The new state. A rejected observation (full buffer, NaN/inf, non-positive pivot) leaves
+        every buffer unchanged and sets ``status``; eager calls raise :class:`GPISError` instead.
+    """
+    x = check_points(x, state.dim, "add", batch=False)
+    y = jnp.asarray(y)
+    if y.ndim != 0:
+        raise GPISError(f"add: y must be a scalar, got shape {y.shape}")
+    return guarded(
+        "add", _add_impl, _add_jit, state, x, y, check=lambda: require_room(state, 1, "add")
+    )
+
+
+def _add_impl(state: GPISState, x, y) -> GPISState:
+    dtype = state.dtype
+    x = x.astype(dtype)
+    y = y.astype(dtype)
+    p = state.params
+    cap, n = state.capacity, state.n
+    l = forward_solve(state, kappa(state, x))  # noqa: E741  (the new row of L)
+    kxx = p.kernel_fn(x, x, p.length_scale) + p.noise**2
+    d2 = kxx - jnp.dot(l, l)
+    full = n >= cap
+    finite = jnp.isfinite(x).all() & jnp.isfinite(y) & jnp.isfinite(d2)
+    piv_ok = d2 > pivot_rtol(dtype) * kxx
+    ok = ~full & finite & piv_ok
+    status = first_failure(
+        (~full, Status.FULL), (finite, Status.NONFINITE), (piv_ok, Status.BAD_PIVOT)
+    )
+    idx = jnp.minimum(n, cap - 1)
+    d = jnp.sqrt(jnp.where(ok, d2, 1.0))
+    col = jnp.where(ok, l.at[idx].set(d), state.Lt[:, idx])
+    w_new = (y - p.prior_mean - jnp.dot(l, state.w)) / d
+    new = state._replace(
+        X=state.X.at[idx].set(jnp.where(ok, x, state.X[idx])),
+        y=state.y.at[idx].set(jnp.where(ok, y, state.y[idx])),
+        Lt=state.Lt.at[:, idx].set(col),
+        w=state.w.at[idx].set(jnp.where(ok, w_new, state.w[idx])),
+        n=n + ok.astype(jnp.int32),
+    )
+    if state.coef is not None:
+        e0 = value_coef(1, state.dim, dtype)[0]
+        new = new._replace(coef=state.coef.at[idx].set(jnp.where(ok, e0, state.coef[idx])))
+    return _finish(state, new, status)
+
+
+_add_jit = jax.jit(_add_impl)
+
+
+def add_many(state: GPISState, X, y) -> GPISState:
+    """Add a block of ``k`` observations at once (block append of the factor, O(k cap^2 + k^3)).
+
+    All-or-nothing: if any point is rejected, none is added.
+
+    Args:
+        state: current state.
+        X: ``(k, d)`` points.
+        y: ``(k,)`` targets.
+    """
+    X = check_points(X, state.dim, "add_many", batch=True)
+    y = jnp.asarray(y)
+    k = X.shape[0]
+    if y.shape != (k,):
+        raise GPISError(f"add_many: y must have shape ({k},), got {y.shape}")
+    if k == 0:
+        return state
+    if k > state.capacity:
+        raise GPISError(f"add_many: {k} points exceed the capacity {state.capacity}", Status.FULL)
+    return guarded(
+        "add_many",
+        append_block,
+        _append_jit,
+        state,
+        X,
+        y,
+        check=lambda: require_room(state, k, "add_many"),
+    )
+
+
+def append_block(state: GPISState, X, y, coef=None) -> GPISState:
+    """Traced block append of ``k`` rows, all or nothing (no eager validation, never raises).
+
+    The common core of :func:`add_many` and :func:`jaxgpis.gpis.add_observations`: with the
+    Schur complement ``S = G22 - L21^T L21`` the new factor block is ``chol(S)``.
+
+    Args:
+        state: current state (with gradients if ``coef`` is given).
+        X: ``(k, d)`` points.
+        y: ``(k,)`` observed values.
+        coef: optional ``(k, d + 1)`` functional coefficients (None: values).
+
+    Returns:
+        The new state; on failure the buffers are unchanged and ``status`` says why.
+    """
+    dtype = state.dtype
+    X = X.astype(dtype)
+    y = y.astype(dtype)
+    C = coef
+    if C is not None:
+        if state.coef is None:
+            raise GPISError(NO_COEF_MESSAGE)
+        C = C.astype(dtype)
+    p = state.params
+    cap, n, k = state.capacity, state.n, X.shape[0]
+    Kc = functional_covariance(p.kernel_fn, state.X, state.coef, X, C, p.length_scale)
+    Kc = jnp.where(valid_mask(state)[:, None], Kc, 0.0)  # (cap, k)
+    L21 = forward_solve(state, Kc)  # (cap, k), zero rows >= n
+    K22 = gram(p, X, C)
+    S = K22 - L21.T @ L21
+    L22 = jnp.linalg.cholesky(S)
+    full = n + k > cap
+    finite = jnp.isfinite(X).all() & jnp.isfinite(y).all()
+    if C is not None:
+        finite = finite & jnp.isfinite(C).all()
+    piv_ok = jnp.isfinite(L22).all() & jnp.all(
+        jnp.diagonal(L22) ** 2 > pivot_rtol(dtype) * jnp.diagonal(K22)
+    )
+    ok = ~full & finite & piv_ok
+    status = first_failure(
+        (~full, Status.FULL), (finite, Status.NONFINITE), (piv_ok, Status.BAD_PIVOT)
+    )
+    start = jnp.minimum(n, cap - k)
+    zero = jnp.zeros_like(start)
+    L22s = jnp.where(ok, L22, jnp.eye(k, dtype=dtype))
+    w2 = solve_triangular(L22s, y - prior_values(p, C, k, dtype) - L21.T @ state.w, lower=True)
+    block = L21 + lax.dynamic_update_slice(jnp.zeros((cap, k), dtype), L22s.T, (start, zero))
+    old_block = lax.dynamic_slice(state.Lt, (zero, start), (cap, k))
+    old_X = lax.dynamic_slice(state.X, (start, zero), (k, state.dim))
+    old_y = lax.dynamic_slice(state.y, (start,), (k,))
+    old_w = lax.dynamic_slice(state.w, (start,), (k,))
+    new = state._replace(
+        X=lax.dynamic_update_slice(state.X, jnp.where(ok, X, old_X), (start, zero)),
+        y=lax.dynamic_update_slice(state.y, jnp.where(ok, y, old_y), (start,)),
+        Lt=lax.dynamic_update_slice(state.Lt, jnp.where(ok, block, old_block), (zero, start)),
+        w=lax.dynamic_update_slice(state.w, jnp.where(ok, w2, old_w), (start,)),
+        n=n + jnp.where(ok, k, 0).astype(jnp.int32),
+    )
+    if state.coef is not None:
+        Cn = value_coef(k, state.dim, dtype) if C is None else C
+        old_C = lax.dynamic_slice(state.coef, (start, zero), (k, state.dim + 1))
+        new = new._replace(
+            coef=lax.dynamic_update_slice(state.coef, jnp.where(ok, Cn, old_C), (start, zero))
+        )
+    return _finish(state, new, status)
+
+
+_append_jit = jax.jit(append_block)
+
+
+def remove(state: GPISState, i) -> GPISState:
+    """Delete observation ``i`` with an O(cap^2) Cholesky downdate (no refactorisation).
+
+    Deleting row/column ``i`` of ``G`` leaves the leading block of the factor untouched and turns
+    the trailing block into a rank-one *update* ``L33 L33^T + l32 l32^T``, applied column by column
+    with Givens-like rotations; later observations shift down by one slot.
+
+    Args:
+        state: current state.
+        i: index in ``[0, n)`` (observations are kept in insertion order, so ``0`` is the oldest).
+    """
+    i = jnp.asarray(i)
+    if i.ndim != 0 or not jnp.issubdtype(i.dtype, jnp.integer):
+        raise GPISError(f"remove: index must be an integer scalar, got {i!r}")
+
+    def in_range():
+        if not 0 <= int(i) < int(state.n):
+            raise GPISError(f"remove: index {int(i)} outside [0, {int(state.n)})", Status.BAD_INDEX)
+
+    return guarded("remove", _remove_impl, _remove_jit, state, i, check=in_range)
+
+
+def _remove_impl(state: GPISState, i) -> GPISState:
+    ok = (i >= 0) & (i < state.n)
+    return lax.cond(
+        ok,
+        lambda s: _finish(s, _remove_core(s, i), jnp.int32(Status.OK)),
+        lambda s: _finish(s, s, jnp.int32(Status.BAD_INDEX)),
+        state,
+    )
+
+
+def _remove_core(state: GPISState, i) -> GPISState:
+    cap, n, dtype = state.capacity, state.n, state.dtype
+    idx = jnp.arange(cap)
+    src = jnp.minimum(jnp.where(idx >= i, idx + 1, idx), cap - 1)
+    last = idx == cap - 1
+    x = jnp.where(idx > i, state.Lt[i], 0.0)[src]  # l32, shifted into the new indexing
+    x = jnp.where(last, 0.0, x)
+    Lt = state.Lt[src][:, src]
+    Lt = jnp.where(last[:, None] | last[None, :], 0.0, Lt)
+    Lt = Lt.at[cap - 1, cap - 1].set(1.0)
+
+    def body(k, carry):
+        Lt, x = carry
+        row = Lt[k]
+        lkk, xk = row[k], x[k]
+        r = jnp.sqrt(lkk**2 + xk**2)
+        c, s = r / lkk, xk / lkk
+        after = idx > k
+        row = jnp.where(after, (row + s * x) / c, row).at[k].set(r)
+        x = jnp.where(after, c * x - s * row, x)
+        return Lt.at[k].set(row), x
+
+    Lt, _ = lax.fori_loop(i, n - 1, body, (Lt, x))
+    X = jnp.where(last[:, None], 0.0, state.X[src])
+    y = jnp.where(last, 0.0, state.y[src])
+    coef = None
+    if state.coef is not None:
+        e0 = value_coef(1, state.dim, dtype)[0]
+        coef = jnp.where(last[:, None], e0, state.coef[src])
+    valid = idx < n - 1
+    prior = prior_values(state.params, coef, cap, dtype)
+    w = solve_triangular(Lt.T, jnp.where(valid, y - prior, 0.0), lower=True)
+    return state._replace(X=X, y=y, Lt=Lt.astype(dtype), w=w, n=n - 1, coef=coef)
+
+
+_remove_jit = jax.jit(_remove_impl)
