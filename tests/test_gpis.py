@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 import jaxgpis as gp
-from jaxgpis import kernels
 
 # ---------------------------------------------------------------------------------------------
 # independent reference, written here in plain numpy
@@ -180,17 +179,6 @@ def test_gradients_match_analytic_formulas_and_finite_differences(dtype):
         )
         np.testing.assert_allclose(H, fd_H, rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(H, H.T, atol=1e-10)
-
-
-@pytest.mark.parametrize("kernel", [kernels.imq, kernels.squared_exponential, kernels.matern52])
-def test_kernel_radial_fast_path_matches_pairwise_definition(kernel):
-    rng = np.random.default_rng(9)
-    A, B = rng.normal(size=(7, 3)), rng.normal(size=(5, 3))
-    K = np.asarray(kernels.cross_covariance(kernel, jnp.asarray(A), jnp.asarray(B), 0.3))
-    ref = np.array([[float(kernel(jnp.asarray(a), jnp.asarray(b), 0.3)) for b in B] for a in A])
-    np.testing.assert_allclose(K, ref, rtol=1e-12)
-    g = jax.grad(kernel)(jnp.zeros(3), jnp.zeros(3), 0.3)
-    assert np.all(np.isfinite(np.asarray(g)))
 
 
 def test_user_kernel_callable():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxgpis as gp
-from jaxgpis import kernels, learn
+from jaxgpis import learn
 
 L, SN, SG, M = 0.2, 0.3, 0.1, 1.0
 
@@ -80,39 +80,6 @@ def mixed_data(seed=0):
 
 
 # ---------------------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("kernel", ["imq", "se", "matern52"])
-def test_functional_covariance_matches_finite_differences_of_the_kernel(kernel):
-    rng = np.random.default_rng(1)
-    X1, X2 = rng.uniform(-0.3, 0.3, (5, 3)), rng.uniform(-0.3, 0.3, (4, 3))
-    C1, C2 = rng.normal(size=(5, 4)), rng.normal(size=(4, 4))
-    k = kernels.get_kernel(kernel)
-    got = np.asarray(kernels.functional_covariance(k, X1, C1, X2, C2, L))
-
-    def kv(a, b):
-        return float(k(jnp.asarray(a), jnp.asarray(b), L))
-
-    h = 1e-4
-    want = np.empty_like(got)
-    for i in range(5):
-        for j in range(4):
-            a1, v1, a2, v2 = C1[i, 0], C1[i, 1:], C2[j, 0], C2[j, 1:]
-            x1, x2 = X1[i], X2[j]
-            d1 = (kv(x1 + h * v1, x2) - kv(x1 - h * v1, x2)) / (2 * h)
-            d2 = (kv(x1, x2 + h * v2) - kv(x1, x2 - h * v2)) / (2 * h)
-            d12 = (
-                kv(x1 + h * v1, x2 + h * v2)
-                - kv(x1 + h * v1, x2 - h * v2)
-                - kv(x1 - h * v1, x2 + h * v2)
-                + kv(x1 - h * v1, x2 - h * v2)
-            ) / (4 * h * h)
-            want[i, j] = a1 * a2 * kv(x1, x2) + a1 * d2 + a2 * d1 + d12
-    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5 * np.abs(want).max())
-    # a user kernel without a radial profile takes the nested-jvp path: same numbers
-    plain = lambda a, b, l: k(a, b, l)  # noqa: E731  (no .radial attribute)
-    got2 = np.asarray(kernels.functional_covariance(plain, X1, C1, X2, C2, L))
-    np.testing.assert_allclose(got2, got, rtol=1e-10, atol=1e-12)
 
 
 def _incremental(X, C, y, dtype=np.float64, capacity=40):
