@@ -12,7 +12,7 @@ devices (float64):
 * ``fit``: ``B`` GPIS fits over length scales (``n = 500`` points of the box, capacity 512),
   each followed by ``predict`` (mean and variance) at 1,000 query points: fits per second;
 * ``greedy``: the idealised explorer's greedy sliding segment
-  (``jaxgpis.sim.kinematic._greedy_segment``: GP update + eq.-28 step per sample, in a
+  (``jaxgpis.sim.kinematic.greedy_segment``: GP update + eq.-28 step per sample, in a
   ``while_loop``) from ``B`` start points on the box, 0.3 m of travel each, GP of 200 surface
   points: segments per second;
 * ``mjx``: ``B`` closed-loop MJX rollouts of 1 s (probe on a box, the jitted single-run program
@@ -110,7 +110,7 @@ def _worker(args: argparse.Namespace) -> dict:
         state0 = jax.jit(gp.fit, static_argnums=3)(gp.GPISParams(), X0, jnp.zeros(200), 256)
         max_steps = 32
         fn = functools.partial(
-            kinematic._greedy_segment,
+            kinematic.greedy_segment,
             shape=box,
             acquisition=acquisition.variance,
             spacing=0.02,

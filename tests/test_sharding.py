@@ -3,7 +3,7 @@ process), on two forced host devices and on two processes under ``jax.distribute
 subprocesses, since the device count is fixed when JAX starts); padding; bad input.
 
 Targets: ``vmap`` of :func:`jaxgpis.fit` over length scales followed by mean/variance, the
-idealised explorer's greedy sliding segment (``sim.kinematic._greedy_segment``, vmapped over
+idealised explorer's greedy sliding segment (``sim.kinematic.greedy_segment``, vmapped over
 start points) and, marked slow, the MJX batch rollout.
 """
 
@@ -240,7 +240,7 @@ box = shapes.Box()
 X0 = jnp.asarray(box.sample_surface(24, 2))
 state0 = jax.jit(gp.fit, static_argnums=3)(gp.GPISParams(), X0, jnp.zeros(24), 48)
 seg = functools.partial(
-    kinematic._greedy_segment, shape=box, acquisition=acquisition.variance, spacing=0.02,
+    kinematic.greedy_segment, shape=box, acquisition=acquisition.variance, spacing=0.02,
     alpha=0.04, max_steps=16,
 )
 p0 = jnp.asarray(box.sample_surface(3, 3))

@@ -66,10 +66,6 @@ from jaxgpis.gpis.update import add, add_many, append_block, remove
 from jaxgpis.gpis.validate import first_failure, pivot_rtol
 from jaxgpis.kernels import Kernel, functional_covariance, get_kernel, kernel_vector
 
-#: Deprecated alias kept for ``jaxgpis.sim.kinematic`` until it uses ``jax.jit(add)``: under
-#: ``jit`` :func:`add` skips the eager validation and reports failure in ``status``.
-_add_impl = add
-
 __all__ = [
     "STATUS_MESSAGES",
     "Factorization",

@@ -19,6 +19,7 @@ The host-side driver that asks a policy for plans and observes metrics is
 
 from __future__ import annotations
 
+import functools
 import math
 from functools import partial
 from typing import NamedTuple
@@ -317,20 +318,7 @@ class GreedyRun(NamedTuple):
     stalled: jax.Array
 
 
-@partial(
-    jax.jit,
-    static_argnames=(
-        "shape",
-        "capacity",
-        "max_steps",
-        "n_free",
-        "acquisition",
-        "normals",
-        "magnitude",
-        "margin",
-    ),
-)
-def _greedy_run(
+def _greedy_run_impl(
     params,
     direction,
     offset,
@@ -376,6 +364,31 @@ def _greedy_run(
     )
     stalled = hit & (slide.travel < budget)
     return GreedyRun(slide.state, slide.p, slide.travel, path, count, hit, stalled)
+
+
+@functools.lru_cache(maxsize=32)
+def _greedy_program(**static):
+    """The jitted run for one set of static settings, with a batching rule: under ``vmap`` on
+    XLA:CPU the runs of a batch execute one after another (``lax.map``), because batched LAPACK
+    solves can deadlock the CPU thread pool (jaxlib 0.10.2, as many batched calls at once as
+    there are cores); on other backends it is the ordinary ``vmap``."""
+    run = functools.partial(_greedy_run_impl, **static)
+    batched = jax.custom_batching.custom_vmap(run)
+
+    @batched.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        args = jax.tree.map(
+            lambda b, x: x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x))),
+            list(in_batched),
+            list(args),
+        )
+        if jax.default_backend() == "cpu":
+            out = jax.lax.map(lambda a: run(*a), tuple(args))
+        else:
+            out = jax.vmap(run)(*args)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return jax.jit(batched)
 
 
 def greedy_run(
@@ -453,14 +466,7 @@ def greedy_run(
     bounds = np.asarray(shape.bounds(margin=margin))
     n_free = int(np.linalg.norm(bounds[1] - bounds[0]) / 0.005) + 48  # approach samples bound
     as_f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-    return _greedy_run(
-        params.cast(dtype),
-        as_f(start_direction),
-        as_f(start_offset),
-        as_f(budget),
-        as_f(alpha),
-        as_f(spacing),
-        as_f(free_min_distance),
+    program = _greedy_program(
         shape=shape,
         capacity=int(capacity),
         max_steps=int(max_steps),
@@ -469,4 +475,13 @@ def greedy_run(
         normals=normals,
         magnitude=float(normal_magnitude),
         margin=float(margin),
+    )
+    return program(
+        params.cast(dtype),
+        as_f(start_direction),
+        as_f(start_offset),
+        as_f(budget),
+        as_f(alpha),
+        as_f(spacing),
+        as_f(free_min_distance),
     )
