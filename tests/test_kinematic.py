@@ -204,7 +204,9 @@ def test_greedy_run_is_explore_greedy_as_a_pure_function():
         )
         k = int(one.n_path)
         assert int(batch.n_path[i]) == k > 10
-        np.testing.assert_allclose(np.asarray(batch.path[i, :k]), np.asarray(one.path[:k]), atol=tol)
+        np.testing.assert_allclose(
+            np.asarray(batch.path[i, :k]), np.asarray(one.path[:k]), atol=tol
+        )
     # different length scales really give different paths
     assert not np.allclose(np.asarray(batch.path[0, :10]), np.asarray(batch.path[1, :10]))
     with pytest.raises(ValueError, match="capacity"):
