@@ -2,7 +2,8 @@
 """Project tasks that need nothing but Python 3.11+ and pip.
 
     python3 dev.py demo        # create .venv, install jaxgpis with its extras, run the main job
-    python3 dev.py test        # create .venv, install, run the test suite (what CI runs)
+    python3 dev.py test        # create .venv, install, run the test suite
+    python3 dev.py lint        # ruff check + ruff format --check on the Python code
     python3 dev.py test-slow   # the slow tests only
     python3 dev.py bench       # the microbenchmarks in benchmarks/
 
@@ -22,6 +23,7 @@ VENV = Path(os.environ.get("JAXGPIS_VENV", ROOT / ".venv"))
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
 STAMP = VENV / ".jaxgpis-installed"
+LINTED = ("jaxgpis", "tests", "benchmarks", "examples", "dev.py")  # Python code, not the *.md
 
 
 def run(*cmd: str | Path) -> None:
@@ -45,7 +47,7 @@ def ensure_env() -> None:
 def main(argv: list[str]) -> int:
     task = argv[0] if argv else "help"
     rest = argv[1:]
-    if task not in {"demo", "test", "test-slow", "bench"}:
+    if task not in {"demo", "test", "test-slow", "bench", "lint"}:
         print(__doc__)
         return 0 if task == "help" else 2
     ensure_env()
@@ -56,6 +58,9 @@ def main(argv: list[str]) -> int:
             run(PY, "-m", "pytest", "-q", *rest)
         elif task == "test-slow":
             run(PY, "-m", "pytest", "-q", "-m", "slow", *rest)
+        elif task == "lint":  # CI runs it before the tests; `test` itself does not lint
+            run(PY, "-m", "ruff", "check", *LINTED, *rest)
+            run(PY, "-m", "ruff", "format", "--check", *LINTED)
         elif task == "bench":
             for script in sorted((ROOT / "benchmarks").glob("[!_]*.py")):
                 run(PY, script, *rest)
