@@ -2,7 +2,7 @@
 
 Layers (``docs/architecture.md``, "Layering"), lowest first:
 
-* core: ``kernels``, ``gpis.*``, ``surface``, ``numerics`` (and ``priors.*`` if present) import
+* core: ``kernels``, ``gpis.*``, ``surface``, ``numerics`` and ``priors`` import
   only each other;
 * ``acquisition`` and ``strategies.*`` import only the core and each other;
 * ``control.*`` imports only ``numerics`` and itself;
