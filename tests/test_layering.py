@@ -131,10 +131,8 @@ def imports_of(source: str, rel: str, modules: set[str]) -> list[tuple[int, str,
                 if full in modules:
                     out.append((node.lineno, full, how))
                     bound[a.asname or a.name] = full
-                else:
-                    out.append((node.lineno, base, how))
-                    if _private(a.name):
-                        out.append((node.lineno, full, how))
+                else:  # a name of module ``base`` (kept in the target when private)
+                    out.append((node.lineno, full if _private(a.name) else base, how))
     # attribute access on names bound to jaxgpis modules: jaxgpis.sim._x, kinematic._y
     inner = {
         id(n.value)
