@@ -149,7 +149,7 @@ def test_a_probe_that_cannot_move_stalls_instead_of_spinning(monkeypatch, strate
         assert calls["n"] < 50, "explore keeps retrying a probe that cannot move"
         return slide
 
-    monkeypatch.setattr(K._Run, "slide", nowhere)
+    monkeypatch.setattr(K.Run, "slide", nowhere)
     res = K.explore(shapes.Sphere(radius=0.15), strategy, budget=0.5, key=0, **FAST)
     assert res.status == "stalled"
     assert res.travel[-1] == 0.0 and np.isfinite(res.uncertainty).all()

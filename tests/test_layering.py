@@ -57,10 +57,7 @@ EXEMPT_PRIVATE = {
 
 # Known violations that need a design change, not an import rename (reported, not fixed here).
 # Each entry must still occur (test_known_violations_still_exist), so a fixed one is removed.
-KNOWN = {
-    # the stall regression test patches the driver's private world class (no public seam yet)
-    ("tests/test_kinematic.py", "K._Run"),
-}
+KNOWN: set[tuple[str, str]] = set()
 
 
 @dataclass(frozen=True)

@@ -319,7 +319,7 @@ class GreedyRun(NamedTuple):
 
 
 def _greedy_run_impl(
-    params,
+    param_leaves,
     direction,
     offset,
     budget,
@@ -335,7 +335,11 @@ def _greedy_run_impl(
     normals,
     magnitude,
     margin,
+    param_tree,
 ):
+    # the parameters travel as leaves: a batching rule sees only arrays (GPISParams validates
+    # host numbers when rebuilt, and JAX rebuilds trees of batching flags)
+    params = jax.tree.unflatten(param_tree, param_leaves)
     dtype = jnp.result_type(direction)
     state = gpis.init(params, capacity, 3, dtype, gradients=normals != "none")
     origin, d, reach = start_ray(shape, direction, offset, margin)
@@ -466,7 +470,9 @@ def greedy_run(
     bounds = np.asarray(shape.bounds(margin=margin))
     n_free = int(np.linalg.norm(bounds[1] - bounds[0]) / 0.005) + 48  # approach samples bound
     as_f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    leaves, tree = jax.tree.flatten(params.cast(dtype))
     program = _greedy_program(
+        param_tree=tree,
         shape=shape,
         capacity=int(capacity),
         max_steps=int(max_steps),
@@ -477,7 +483,7 @@ def greedy_run(
         margin=float(margin),
     )
     return program(
-        params.cast(dtype),
+        leaves,
         as_f(start_direction),
         as_f(start_offset),
         as_f(budget),

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgpis import gpis, metrics, surface
+from jaxgpis import gpis, metrics, priors, surface
 from jaxgpis.acquisition import Acquisition, variance
 from jaxgpis.gpis import GPISParams, GPISState
 from jaxgpis.shapes import Shape
@@ -48,6 +48,21 @@ from jaxgpis.strategies import policies
 from jaxgpis.strategies.policies import Observation, Plan, PlanKind, Policy
 
 STRATEGIES = ("greedy", "global", "random_probe", "active_probe", "greedy_global")
+MODELS = ("paper", "prior")
+#: the configuration :func:`explore` recommends (measured by ``benchmarks/shapes.py``)
+RECOMMENDED_MODEL = "prior"
+RECOMMENDED_STRATEGY = "greedy"
+
+
+def model_params(model: str) -> GPISParams:
+    """The GPIS hyperparameters of a surface model (see ``ExploreConfig.model``)."""
+    if model == "paper":
+        return GPISParams()
+    if model == "prior":
+        return GPISParams(length_scale=0.1, noise=0.1, kernel="matern52")
+    raise ValueError(f"unknown model {model!r}; use one of {MODELS}")
+
+
 _MAX_WAYPOINTS = 512
 _MAX_IDLE_PLANS = 3  # plans in a row without travel before a run gives up ("stalled")
 
@@ -86,6 +101,18 @@ class ExploreConfig:
             ``"gradient"`` (full gradient ``normal_magnitude * n``, 3 extra rows); see
             :func:`jaxgpis.add_normal`. The idealised sensor reads the true shape's normal.
         normal_magnitude: gradient length for ``normals="gradient"``.
+        model: the surface model. ``"paper"``: the paper's GPIS (constant prior mean 1, IMQ
+            ``l = 0.2``, ``sigma_n = 0.3``). ``"prior"``: a superquadric prior mean fitted to the
+            contacts (:mod:`jaxgpis.priors`), re-fitted every ``prior_refit_distance`` metres of
+            travel, with a short-range GP (Matern-5/2, ``l = 0.1``, ``sigma_n = 0.1``) on the
+            residual, so untouched regions extrapolate the object instead of bulging. See
+            :func:`model_params`.
+        prior_refit_distance: travel (m) between two prior fits (its own schedule: metric
+            checkpoints never trigger one).
+        prior_min_contacts: contacts before the first prior fit.
+        prior_offsets: the prior fit also keeps free-space points this far (m) outside every
+            second contact along the sensed contact normal (the idealised sensor reads the true
+            normal; a robot reads the force direction). They enter the fit only, not the GP.
     """
 
     alpha: float = 0.04
@@ -108,8 +135,14 @@ class ExploreConfig:
     margin: float = 0.2
     normals: str = "none"
     normal_magnitude: float = 5.0
+    model: str = "paper"
+    prior_refit_distance: float = 0.25
+    prior_min_contacts: int = 20
+    prior_offsets: tuple = (0.02, 0.05)
 
     def __post_init__(self):
+        if self.model not in MODELS:
+            raise ValueError(f"ExploreConfig.model must be one of {MODELS}, got {self.model!r}")
         if self.normals not in _NORMAL_MODES:
             raise ValueError(
                 f"ExploreConfig.normals must be one of {sorted(_NORMAL_MODES)}, got "
@@ -205,10 +238,11 @@ _add_jit = jax.jit(gpis.add)
 _contact_jit = jax.jit(ideal.observe_contact, static_argnums=(1, 3, 4))
 
 
-class _Recorder:
-    """The observer: metrics at the checkpoints, progress output. It never changes the run."""
+class Recorder:
+    """The observer of one run: metrics at the checkpoints, progress output; it never changes
+    the run."""
 
-    def __init__(self, run: _Run):
+    def __init__(self, run: Run):
         cfg, shape = run.cfg, run.shape
         self.run = run
         self.truth = shape.sample_surface(cfg.hausdorff_samples, run.seed)
@@ -259,8 +293,9 @@ class _Recorder:
         return thr is not None and np.isfinite(U) and U < thr
 
 
-class _Run:
-    """The world of one run: the true shape, the data, the probe, travel and sensing."""
+class Run:
+    """The idealised world of one run: the true shape, the data, the probe, travel, sensing and
+    the model events (prior re-fits); :func:`drive` executes a policy's plans in it."""
 
     def __init__(self, shape, strategy, params, cfg, budget, seed, progress):
         self.shape, self.strategy, self.cfg, self.budget = shape, strategy, cfg, budget
@@ -279,6 +314,7 @@ class _Run:
         self.path: list[np.ndarray] = []
         self.contact: list[bool] = []
         self.touches: list[np.ndarray] = []
+        self.next_refit = 0.0 if cfg.model == "prior" else math.inf
         self.t0 = time.perf_counter()
 
     # -- data ---------------------------------------------------------------------------------
@@ -295,6 +331,33 @@ class _Run:
                 self.state = s
             else:
                 self.state = self.state._replace(n_rejected=s.n_rejected)
+
+    def refit_prior(self, travel: float) -> None:
+        """Fit the superquadric prior to the contacts so far (model ``"prior"``) and swap it
+        into the state: one forward solve, the factor is untouched."""
+        cfg = self.cfg
+        while self.next_refit <= travel + 1e-9:
+            self.next_refit += cfg.prior_refit_distance
+        path = np.array(self.path).reshape(-1, 3)
+        contact = np.array(self.contact, bool)
+        X = path[contact]
+        if len(X) < max(cfg.prior_min_contacts, 4):
+            return
+        free = [path[~contact]]
+        if cfg.prior_offsets:
+            sel = X[::2]
+            n = np.asarray(self.shape.normal_batch(jnp.asarray(sel)))
+            free += [sel + d * n for d in cfg.prior_offsets]
+        F = np.vstack(free)
+        Xp, mask = _padded(X)
+        Fp, fmask = _padded(F)
+        dtype = self.state.dtype
+        prior = _fit_prior_jit(
+            jnp.asarray(Xp, dtype), jnp.asarray(mask), jnp.asarray(Fp, dtype), jnp.asarray(fmask)
+        )
+        state = _set_prior_jit(self.state, prior)
+        if int(state.status) == gpis.Status.OK:
+            self.state = state
 
     def log(self, points, contact: bool):
         self.path.extend(np.asarray(points).reshape(-1, 3))
@@ -391,7 +454,7 @@ class _Run:
         self.log([target], True)
         return target, travel
 
-    def result(self, rec: _Recorder | None, status: str, message: str = "") -> ExploreResult:
+    def result(self, rec: Recorder | None, status: str, message: str = "") -> ExploreResult:
         hist = rec.hist if rec is not None else {k: [] for k in _HIST_KEYS}
         h = {k: np.asarray(v, float) for k, v in hist.items()}
         return ExploreResult(
@@ -413,6 +476,18 @@ class _Run:
         )
 
 
+def _padded(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows padded to a power of two (>= 64) with a validity mask: few compilations."""
+    n = len(X)
+    cap = 1 << max(6, int(n - 1).bit_length())
+    out = np.zeros((cap, 3))
+    out[:n] = X
+    out[n:] = X[0] if n else 0.0
+    return out, np.arange(cap) < n
+
+
+_fit_prior_jit = jax.jit(lambda X, m, F, fm: priors.fit_prior(X, m, F, fm))
+_set_prior_jit = jax.jit(lambda state, prior: gpis.set_prior(state, prior))
 _HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
 _approach_jit = jax.jit(
     lambda o, d, r, sp, fm, *, shape, n_max: ideal.approach(shape, o, d, r, sp, fm, n_max),
@@ -425,7 +500,7 @@ def _bucket(k: int) -> int:
     return 1 << max(4, int(k - 1).bit_length())
 
 
-def drive(run: _Run, rec: _Recorder, policy: Policy, p: np.ndarray) -> str:
+def drive(run: Run, rec: Recorder, policy: Policy, p: np.ndarray) -> str:
     """Ask ``policy`` for plans and execute them until the budget is spent; metrics are taken
     by ``rec`` at its checkpoints (splitting a plan there without changing it)."""
     pstate = policy.init(run.seed)
@@ -438,6 +513,8 @@ def drive(run: _Run, rec: _Recorder, policy: Policy, p: np.ndarray) -> str:
         start = travel
         if plan.kind == PlanKind.TOUCH:
             p, travel = run.touch(plan, np.asarray(p), travel)
+            if travel + 1e-9 >= run.next_refit:
+                run.refit_prior(travel)
             slide = ideal.Slide.start(run.state, p, travel=travel)
             if rec.due(travel) or travel >= run.budget - 1e-9:
                 if rec.record(travel):
@@ -449,8 +526,11 @@ def drive(run: _Run, rec: _Recorder, policy: Policy, p: np.ndarray) -> str:
             end = min(travel + plan.replan_after, run.budget)
             while True:
                 before = travel
-                slide = run.slide(plan, slide, min(end, rec.next, run.budget))
+                slide = run.slide(plan, slide, min(end, rec.next, run.next_refit, run.budget))
                 travel, p = float(slide.travel), np.asarray(slide.p)
+                if travel + 1e-9 >= run.next_refit:  # a model event, on its own schedule
+                    run.refit_prior(travel)
+                    slide = slide._replace(state=run.state)
                 if rec.due(travel) or travel >= run.budget - 1e-9:
                     if rec.record(travel):
                         return "threshold"
@@ -505,7 +585,7 @@ def explore(
     if not (budget > 0 and math.isfinite(budget)):
         raise ValueError(f"budget must be a positive number of metres, got {budget}")
     cfg = dataclasses.replace(config or ExploreConfig(), **overrides)
-    params = params or GPISParams()
+    params = params or model_params(cfg.model)
     policy = make_policy(strategy, cfg, acquisition) if isinstance(strategy, str) else strategy
     name = getattr(policy, "name", type(policy).__name__)
     seed = (
@@ -513,7 +593,7 @@ def explore(
         if isinstance(key, int)
         else (0 if key is None else int(jax.random.randint(key, (), 0, 2**31 - 1)))
     )
-    run = _Run(shape, name, params, cfg, float(budget), seed, progress)
+    run = Run(shape, name, params, cfg, float(budget), seed, progress)
     p = run.approach()
     if p is None:
         return run.result(
@@ -521,7 +601,9 @@ def explore(
             "no_contact",
             "the start ray along start_direction never meets the object: no contact within reach",
         )
-    rec = _Recorder(run)
+    if cfg.model == "prior":
+        run.refit_prior(0.0)
+    rec = Recorder(run)
     rec.record(0.0)
     status = drive(run, rec, policy, p)
     return run.result(rec, status)

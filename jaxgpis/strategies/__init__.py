@@ -2,8 +2,10 @@
 
 * :func:`greedy_direction` -- the projected-gradient step of eq. 28;
 * :func:`global_path` -- the receding-horizon geodesic of eq. 29 (Dijkstra on the mesh);
-* the touch-probing baselines and our ``greedy_global`` live in :mod:`jaxgpis.sim.kinematic`,
-  since they are defined by how the probe moves between touches.
+* :mod:`jaxgpis.strategies.policies` -- every strategy as a policy (Observation -> Plan):
+  ``Greedy``, ``GlobalPolicy``, ``GreedyGlobal`` (ours), and the touch-probing baselines
+  ``RandomProbe`` and ``ActiveProbe``; any simulator that executes GREEDY / PATH / TOUCH plans
+  drives any of them.
 """
 
 from jaxgpis.strategies.global_path import (
@@ -15,8 +17,32 @@ from jaxgpis.strategies.global_path import (
     truncate_path,
 )
 from jaxgpis.strategies.greedy import greedy_direction, projected_gradient, tangent_projector
+from jaxgpis.strategies.policies import (
+    ActiveProbe,
+    GlobalPolicy,
+    Greedy,
+    GreedyGlobal,
+    Observation,
+    Plan,
+    PlanKind,
+    Policy,
+    RandomProbe,
+    greedy_reference,
+    path_reference,
+)
 
 __all__ = [
+    "ActiveProbe",
+    "GlobalPolicy",
+    "Greedy",
+    "GreedyGlobal",
+    "Observation",
+    "Plan",
+    "PlanKind",
+    "Policy",
+    "RandomProbe",
+    "greedy_reference",
+    "path_reference",
     "GlobalPath",
     "acquisition_values",
     "edge_weights",
