@@ -8,6 +8,7 @@ function works on single points and is batched with ``vmap``; the safe variants 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -18,6 +19,8 @@ from jax import Array
 from jax.typing import ArrayLike
 
 __all__ = [
+    "check_number",
+    "check_vector",
     "chunked_map",
     "float_dtype",
     "is_concrete",
@@ -167,3 +170,63 @@ def chunked_map(fn: Callable[[Any], ArrayLike], X: ArrayLike, chunk: int) -> np.
             out = np.empty((m, *res.shape[1:]), res.dtype)
         out[s : s + k] = res[:k]
     return out
+
+
+def check_number(
+    value: Any,
+    name: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    integer: bool = False,
+    error: type[Exception] = ValueError,
+) -> float:
+    """Validate one host-side number (Python, NumPy or a concrete JAX scalar) at an API boundary.
+
+    Args:
+        value: the number.
+        name: the argument's name, used in the message.
+        lo, hi: allowed range (``lo < value`` when ``lo_open``, else ``lo <= value``).
+        integer: require an integral value.
+        error: the exception type raised.
+
+    Returns:
+        The value as a Python float (or int when ``integer``).
+
+    Raises:
+        error: naming ``name`` and the allowed range, for non-numbers, NaN/inf, out of range.
+    """
+    left = f"({'-inf' if lo is None else lo}" if lo_open or lo is None else f"[{lo}"
+    rng = f"{left}, {'inf)' if hi is None else f'{hi}]'}"
+    try:
+        arr = np.asarray(value)
+        if arr.shape != () or arr.dtype.kind not in "biuf":
+            raise TypeError
+        v = float(arr)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be a number in {rng}, got {value!r}") from None
+    if not math.isfinite(v):
+        raise error(f"{name} must be finite (in {rng}), got {v}")
+    if integer and v != int(v):
+        raise error(f"{name} must be an integer in {rng}, got {v}")
+    if (lo is not None and (v <= lo if lo_open else v < lo)) or (hi is not None and v > hi):
+        raise error(f"{name} must be in {rng}, got {v:g}")
+    return int(v) if integer else v
+
+
+def check_vector(
+    value: Any, name: str, size: int = 3, nonzero: bool = False, error=ValueError
+) -> np.ndarray:
+    """Validate a host-side ``(size,)`` vector: finite, and non-zero if asked. Returns float64."""
+    try:
+        v = np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        raise error(f"{name} must be a ({size},) vector of numbers, got {value!r}") from None
+    if v.shape != (size,):
+        raise error(f"{name} must have shape ({size},), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise error(f"{name} must be finite, got {v.tolist()}")
+    if nonzero and not np.any(v != 0):
+        raise error(f"{name} must be a non-zero vector, got {v.tolist()}")
+    return v

@@ -24,6 +24,7 @@ it, so local detail is not bought at the price of coverage.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import Any
@@ -35,6 +36,7 @@ import numpy as np
 from jaxgpis import gpis, metrics, priors, surface
 from jaxgpis.acquisition import Acquisition, variance
 from jaxgpis.gpis import GPISParams, GPISState
+from jaxgpis.numerics import check_number, check_vector
 from jaxgpis.shapes import Shape
 from jaxgpis.sim import ideal
 from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module since round 1)
@@ -141,6 +143,35 @@ class ExploreConfig:
     prior_offsets: tuple = (0.02, 0.05)
 
     def __post_init__(self):
+        c = functools.partial(_check, "ExploreConfig")
+        c("alpha", self.alpha, lo=0.0, lo_open=True)
+        c("spacing", self.spacing, lo=MIN_SPACING)
+        c("free_min_distance", self.free_min_distance, lo=0.0)
+        c("approach_length", self.approach_length, lo=self.free_min_distance, lo_open=True)
+        c("lift_cost", self.lift_cost, lo=0.0)
+        c("checkpoint", self.checkpoint, lo=0.0, lo_open=True)
+        if self.checkpoints is not None:
+            if len(self.checkpoints) == 0:
+                raise ValueError("ExploreConfig.checkpoints must be None or a non-empty tuple")
+            for t in self.checkpoints:
+                c("checkpoints[i]", t, lo=0.0)
+        c("mesh_resolution", self.mesh_resolution, lo=4, hi=MAX_RESOLUTION, integer=True)
+        c("plan_resolution", self.plan_resolution, lo=4, hi=MAX_RESOLUTION, integer=True)
+        c("t_star", self.t_star, lo=0.0, hi=1.0, lo_open=True)
+        c("min_horizon", self.min_horizon, lo=0.0, lo_open=True)
+        c("retarget_ratio", self.retarget_ratio, lo=0.0, hi=1.0)
+        c("retarget_distance", self.retarget_distance, lo=0.0, lo_open=True)
+        if self.u_threshold is not None:
+            c("u_threshold", self.u_threshold, lo=0.0)
+        c("hausdorff_samples", self.hausdorff_samples, lo=10, hi=1_000_000, integer=True)
+        c("margin", self.margin, lo=0.0, hi=10.0)
+        c("normal_magnitude", self.normal_magnitude, lo=0.0, lo_open=True)
+        c("prior_refit_distance", self.prior_refit_distance, lo=0.0, lo_open=True)
+        c("prior_min_contacts", self.prior_min_contacts, lo=4, integer=True)
+        for d in self.prior_offsets:
+            c("prior_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0)
+        check_vector(self.start_direction, "ExploreConfig.start_direction", nonzero=True)
+        check_vector(self.start_offset, "ExploreConfig.start_offset")
         if self.model not in MODELS:
             raise ValueError(f"ExploreConfig.model must be one of {MODELS}, got {self.model!r}")
         if self.normals not in _NORMAL_MODES:
@@ -156,6 +187,13 @@ class ExploreConfig:
 
 
 _NORMAL_MODES = {"none": 1, "tangent": 3, "gradient": 4}
+MIN_SPACING = 1e-3  #: shortest sample spacing (m): 1 mm
+MAX_RESOLUTION = 256  #: most grid cells per axis of a metric or planning mesh
+MAX_ROWS = 16384  #: most GP rows of one run (a float64 factor of 2 GiB)
+
+
+def _check(owner: str, name: str, value, **kw):
+    return check_number(value, f"{owner}.{name}", **kw)
 
 
 @dataclasses.dataclass
@@ -309,6 +347,13 @@ class Run:
             self.capacity = int(math.ceil(n_max / 128) * 128)
         else:
             self.capacity = ideal.run_capacity(budget, cfg.spacing, rows)
+        if self.capacity > MAX_ROWS:
+            gib = self.capacity**2 * 8 / 2**30
+            raise ValueError(
+                f"explore: budget {budget:g} m at spacing {cfg.spacing:g} m needs "
+                f"{self.capacity} GP rows ({gib:.1f} GiB of factor), more than the limit of "
+                f"{MAX_ROWS}: lower budget or raise spacing"
+            )
         dtype = jnp.result_type(float)
         self.state = gpis.init(params, self.capacity, 3, dtype, gradients=cfg.normals != "none")
         self.path: list[np.ndarray] = []
@@ -373,6 +418,11 @@ class Run:
             jnp.asarray(cfg.start_offset, dtype),
             cfg.margin,
         )
+        if float(shape.sdf(origin)) <= 0.0:
+            raise ValueError(
+                "explore: the start point of the approach lies inside the object: change "
+                "start_offset or margin"
+            )
         n_free = int(math.ceil(2 * float(reach) / cfg.spacing)) + 1
         hit, contact, free, ok = _approach_jit(
             origin,
