@@ -306,17 +306,23 @@ def _cpu_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _warn_cpu_deadlock(mesh: Mesh) -> None:
+def _cpu_deadlock_hazard(mesh: Mesh) -> bool:
     """XLA:CPU runs device programs on its intra-op pool (one thread per core); jaxlib's batched
     LAPACK kernels (Cholesky, triangular solve) block a pool thread while waiting for sub-tasks
     queued on the same pool, so with as many CPU devices as cores every thread can end up
     waiting (seen with jaxlib 0.10.2, 2 forced host devices on 2 cores)."""
     local = mesh.local_devices
-    if len(local) > 1 and local[0].platform == "cpu" and len(local) >= _cpu_cores():
+    return len(local) > 1 and local[0].platform == "cpu" and len(local) >= _cpu_cores()
+
+
+def _warn_cpu_deadlock(mesh: Mesh) -> None:
+    """Warn when an explicit ``chunk=None`` takes the deadlock-prone path."""
+    local = mesh.local_devices
+    if _cpu_deadlock_hazard(mesh):
         warnings.warn(
             f"sharded_vmap over {len(local)} CPU devices on {_cpu_cores()} cores: batched "
             "LAPACK calls (e.g. GPIS fits of a few hundred points) can deadlock XLA:CPU's "
-            "thread pool; pass chunk=1, or use fewer forced host devices than cores",
+            "thread pool; the default chunk='auto' avoids it (chunk=1 here)",
             RuntimeWarning,
             stacklevel=4,
         )
@@ -405,11 +411,13 @@ class ShardedVmap:
         static_argnums: Sequence[int],
         unpad: bool,
         process_local: bool,
-        chunk: int | None = None,
+        chunk: int | None | str = "auto",
     ):
-        if chunk is not None and int(chunk) < 1:
-            raise ValueError(f"sharded_vmap: chunk must be a positive integer or None, got {chunk}")
-        self.chunk = None if chunk is None else int(chunk)
+        if chunk != "auto" and chunk is not None and (isinstance(chunk, str) or int(chunk) < 1):
+            raise ValueError(
+                f"sharded_vmap: chunk must be 'auto', a positive integer or None, got {chunk!r}"
+            )
+        self._chunk = chunk if chunk in ("auto", None) else int(chunk)
         self.fn = fn
         self.in_axes = in_axes
         self._mesh = mesh
@@ -417,6 +425,14 @@ class ShardedVmap:
         self.static_argnums = frozenset(int(i) for i in static_argnums)
         self.unpad = unpad
         self.process_local = process_local
+
+    @property
+    def chunk(self) -> int | None:
+        """The members per device step: ``"auto"`` resolves to 1 where batched LAPACK calls
+        can deadlock XLA:CPU (as many CPU devices as cores), else ``None`` (one ``vmap``)."""
+        if self._chunk == "auto":
+            return 1 if _cpu_deadlock_hazard(self.mesh) else None
+        return self._chunk
 
     @property
     def mesh(self) -> Mesh:
@@ -445,7 +461,7 @@ class ShardedVmap:
         """
         axes = _normalise_axes(self.in_axes, len(args), self.static_argnums)
         mesh = self.mesh
-        if self.chunk is None and not self._warned:
+        if self._chunk is None and not self._warned:
             self._warned = True
             _warn_cpu_deadlock(mesh)
         flat: list[tuple[list[Any], Any, list[bool]] | None] = []
@@ -520,7 +536,7 @@ def sharded_vmap(
     static_argnums: int | Sequence[int] = (),
     unpad: bool = True,
     process_local: bool = False,
-    chunk: int | None = None,
+    chunk: int | None | str = "auto",
 ) -> ShardedVmap:
     """``jax.jit(jax.vmap(fn, in_axes))`` with the batch split over the devices of ``mesh``.
 
@@ -546,12 +562,13 @@ def sharded_vmap(
             batch (sizes may differ; all are padded to the largest) and gets its own slice of
             the result back. By default every process passes the whole batch and gets the
             global result.
-        chunk: ``None`` (default): each device evaluates its share of the batch as one
-            ``vmap``. An integer ``k``: each device loops over its share ``k`` members at a
-            time (``shard_map`` + ``lax.map(..., batch_size=k)``): memory for ``k`` members
-            instead of ``B / devices`` (e.g. GPIS factors of capacity² each), and on XLA:CPU
-            with as many devices as cores the way around a jaxlib thread-pool deadlock of
-            batched LAPACK calls (see ``docs/sweeps.md``).
+        chunk: ``"auto"`` (default): ``1`` where batched LAPACK calls can deadlock XLA:CPU's
+            thread pool (as many CPU devices as cores, jaxlib 0.10.2; see ``docs/sweeps.md``),
+            else ``None``. ``None``: each device evaluates its share of the batch as one
+            ``vmap`` (warns where the hazard exists). An integer ``k``: each device loops over
+            its share ``k`` members at a time (``shard_map`` + ``lax.map(..., batch_size=k)``):
+            memory for ``k`` members instead of ``B / devices`` (e.g. GPIS factors of
+            capacity² each).
 
     Returns:
         A :class:`ShardedVmap`: ``f(*args, **static_kwargs) -> outputs`` with leaves

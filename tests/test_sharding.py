@@ -127,7 +127,7 @@ def test_chunked_evaluation_equals_vmap():
 
     x = jnp.array([-1.0, 2.0, 3.0])
     np.testing.assert_array_equal(sharded_vmap(f, in_axes=(0, None), chunk=2)(x, 5.0), [5, 10, 15])
-    with pytest.raises(ValueError, match="chunk must be a positive integer"):
+    with pytest.raises(ValueError, match="chunk must be 'auto', a positive integer"):
         sharded_vmap(_score, chunk=0)
 
 
@@ -213,7 +213,7 @@ out = {}
 X, y, Xq = _problem()
 ls = LS
 out["fit_plain"] = jax.jit(jax.vmap(_score, in_axes=AXES))(ls, X, y, Xq)
-sweep = sharded_vmap(_score, in_axes=AXES)
+sweep = sharded_vmap(_score, in_axes=AXES, chunk=None)  # the explicit vmap path
 with warnings.catch_warnings(record=True) as caught:  # 2 CPU devices on 2 cores: a warning
     warnings.simplefilter("always")
     out["fit_sharded"] = sweep(ls, X, y, Xq)
@@ -230,6 +230,10 @@ assert even[0].sharding.spec == P("batch") and len(even[0].sharding.device_set) 
 out["fit_even"] = even
 hlo = sweep.lower(ls, X, y, Xq)[0].compile().as_text()
 assert "f64[3,48,48]" in hlo, "per-device program should hold 3 of the 6 Gram factors"
+# the default picks the safe path where the deadlock hazard exists (2 CPU devices, 2 cores)
+auto = sharded_vmap(_score, in_axes=AXES)
+assert auto.chunk == (1 if cores <= 2 else None), auto.chunk
+out["fit_auto"] = auto(ls, X, y, Xq)
 out["fit_local"] = sharded_vmap(_score, in_axes=AXES, process_local=True)(ls, X, y, Xq)
 chunked = sharded_vmap(_score, in_axes=AXES, chunk=1, unpad=False)(ls, X, y, Xq)
 assert len(chunked[0].sharding.device_set) == 2 and chunked[0].shape == (6, 12)
@@ -326,6 +330,7 @@ def test_two_host_devices_sharded_sweeps_equal_plain_vmap(two_devices_run):
     _compare(res, "fit_sharded", "fit_plain", 2)
     _compare(res, "fit_local", "fit_plain", 2)
     _compare(res, "fit_chunked", "fit_plain", 2)
+    _compare(res, "fit_auto", "fit_plain", 2)
     for i in range(2):
         np.testing.assert_allclose(
             res[f"fit_even_{i}"][:5], res[f"fit_plain_{i}"], rtol=RTOL, atol=ATOL
