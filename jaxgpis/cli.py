@@ -1,21 +1,360 @@
-"""Command line: ``jaxgpis demo`` (the main job), ``jaxgpis sphere`` (the GPIS-only example).
+"""Command line: ``jaxgpis explore OBJECT``, ``report OUT``, ``scene OBJECT``, ``demo``, ``sphere``.
 
-Also runnable as ``python -m jaxgpis.cli demo``.
+``explore`` runs strategies x seeds on any object and writes the learned surfaces (PLY with
+per-vertex variance colours, OBJ), the paths, Fig. 3e/3f, a summary JSON and a CSV history.
+Each finished run is appended to ``OUT/runs.jsonl`` as it completes, so ``--resume`` continues
+a killed run. ``report`` turns such a folder into one self-contained HTML page and ``scene``
+writes the MuJoCo scene of an object. Also runnable as ``python -m jaxgpis.cli``.
+
+Bad arguments are argparse errors (exit status 2, a message naming the argument), found before
+anything is computed; the output folder is checked for writing first.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from jaxgpis.io import atomic_write, check_writable_dir
+from jaxgpis.sim.kinematic import STRATEGIES
 
-def _log(msg: str) -> None:
-    print(f"[jaxgpis] {msg}", flush=True)
+MODELS = ("paper", "prior")
+PHYSICS = ("ideal", "mjx", "c")
+PRIMITIVES = {  # name: (constructor argument names, example)
+    "box": (("size",), "box:0.5,0.5,0.25"),
+    "sphere": (("radius",), "sphere:0.15"),
+    "cylinder": (("radius", "height"), "cylinder:0.15,0.3"),
+    "torus": (("major_radius", "minor_radius"), "torus:0.2,0.07"),
+    "bowl": ((), "bowl"),
+}
+MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".glb")
+SETTINGS_FILE = "explore_settings.json"
+RUN_LOG = "runs.jsonl"
+OBJECT_HELP = (
+    "a primitive with its dimensions in metres (box:0.5,0.5,0.25, sphere:0.15, "
+    "cylinder:0.15,0.3 (radius,height), torus:0.2,0.07 (major,minor), bowl), a YCB name "
+    "(e.g. 003_cracker_box) or a mesh file (.obj, .stl, .ply)"
+)
+
+
+def _log(msg: str, quiet: bool = False) -> None:
+    if not quiet:
+        print(f"[jaxgpis] {msg}", flush=True)
+
+
+def _number(kind: type, text: str, ok, what: str):
+    try:
+        v = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+    if not ok(v):
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (NaN, inf, 0 and negatives are refused)."""
+    return _number(float, text, lambda v: math.isfinite(v) and v > 0, "a positive finite number")
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    return _number(int, text, lambda v: v >= 1, "an integer >= 1")
+
+
+def parse_object(spec: str):
+    """The shape and a file-name tag of an OBJECT argument (see ``OBJECT_HELP``).
+
+    Raises:
+        ValueError: with a message that says what was wrong and what is accepted.
+    """
+    from jaxgpis import shapes
+
+    name, _, dims = spec.partition(":")
+    key = name.strip().lower()
+    if key in PRIMITIVES:
+        fields, example = PRIMITIVES[key]
+        cls = {"box": shapes.Box, "sphere": shapes.Sphere, "cylinder": shapes.Cylinder}
+        cls |= {"torus": shapes.Torus, "bowl": shapes.Bowl}
+        if not dims:
+            return cls[key](), key
+        try:
+            v = [float(x) for x in dims.split(",")]
+        except ValueError:
+            msg = f"object {spec!r}: dimensions must be numbers, e.g. {example}"
+            raise ValueError(msg) from None
+        if not all(math.isfinite(x) and x > 0 for x in v):
+            raise ValueError(f"object {spec!r}: dimensions must be positive, e.g. {example}")
+        if key == "box" and len(v) in (1, 3):
+            return shapes.Box(size=tuple(v * 3 if len(v) == 1 else v)), key
+        if key != "box" and len(v) == len(fields):
+            return cls[key](**dict(zip(fields, v, strict=True))), key
+        want = "1 or 3" if key == "box" else str(len(fields)) or "no"
+        raise ValueError(f"object {spec!r}: {key} takes {want} dimensions, e.g. {example}")
+    path = Path(spec)
+    if path.suffix.lower() in MESH_SUFFIXES or path.is_file():
+        if not path.is_file():
+            raise ValueError(f"object {spec!r}: no such mesh file")
+        try:
+            return shapes.Mesh.from_file(path), _slug(path.stem)
+        except ImportError as e:
+            raise ValueError(f"object {spec!r}: mesh files need trimesh ({e})") from None
+    if len(key) > 4 and key[:3].isdigit() and key[3] == "_":
+        return _ycb(spec), _slug(spec)
+    raise ValueError(f"unknown object {spec!r}: use {OBJECT_HELP}")
+
+
+def _ycb(name: str):
+    import importlib
+
+    try:
+        mod = importlib.import_module("jaxgpis.shapes.ycb")
+    except ImportError as e:
+        raise ValueError(
+            f"YCB object {name!r}: the YCB loader (jaxgpis.shapes.ycb) is not available ({e})"
+        ) from None
+    load = getattr(mod, "ycb", None) or getattr(mod, "load", None)
+    if load is None:
+        raise ValueError(f"YCB object {name!r}: jaxgpis.shapes.ycb has no ycb() loader")
+    try:
+        return load(name)
+    except (ImportError, OSError, KeyError, ValueError) as e:
+        raise ValueError(f"YCB object {name!r}: {e}") from None
+
+
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in text) or "object"
+
+
+def _require_out(ap: argparse.ArgumentParser, out: Path) -> None:
+    err = check_writable_dir(out)
+    if err:
+        ap.error(f"argument --out: {err}")
+
+
+# ---------------------------------------------------------------------------------------------
+# explore
+
+
+def _explore_config(ap, args) -> dict:
+    """ExploreConfig overrides from the arguments, validated by building the config."""
+    import dataclasses
+
+    from jaxgpis.sim.kinematic import ExploreConfig
+
+    over = {"normals": args.normals, "checkpoint": args.checkpoint}
+    if args.resolution is not None:
+        over["mesh_resolution"] = args.resolution
+        over["plan_resolution"] = min(32, args.resolution)
+    if args.model is not None:
+        if "model" in {f.name for f in dataclasses.fields(ExploreConfig)}:
+            over["model"] = args.model
+        elif args.model != "paper":
+            ap.error(f"argument --model: {args.model!r} is not supported by this jaxgpis yet")
+    try:
+        ExploreConfig(**over)
+    except (TypeError, ValueError) as e:
+        ap.error(str(e))
+    return over
+
+
+def _settings(args, tag: str, over: dict) -> dict:
+    return {
+        "object": args.object,
+        "tag": tag,
+        "budget": args.budget,
+        "physics": args.physics,
+        "model": args.model or "paper",
+        "config": over,
+    }
+
+
+def _prepare_out(ap, args, settings: dict) -> list[dict]:
+    """Check/start the run log in ``args.out``; returns the finished runs' records to reuse."""
+    from jaxgpis.io import FileFormatError, read_json, read_jsonl
+
+    out, log = args.out, args.out / RUN_LOG
+    if args.resume and (out / SETTINGS_FILE).exists():
+        try:
+            old = read_json(out / SETTINGS_FILE)
+            records = read_jsonl(log)
+        except FileFormatError as e:
+            ap.error(f"argument --resume: {e}")
+        if old != json.loads(json.dumps(settings)):
+            diff = sorted(k for k in settings if old.get(k) != settings[k])
+            ap.error(f"argument --resume: {out} was explored with other settings ({diff})")
+        return records
+    atomic_write(out / SETTINGS_FILE, json.dumps(settings, indent=2))
+    atomic_write(log, "")  # a fresh run log
+    return []
+
+
+class Progress:
+    """A one-line progress bar over the runs (``--quiet`` turns it off)."""
+
+    def __init__(self, total: int, done: int, quiet: bool):
+        self.total, self.done, self.quiet, self.t0 = total, done, quiet, time.perf_counter()
+        self.new = 0
+
+    def step(self, label: str) -> None:
+        self.done += 1
+        self.new += 1
+        if self.quiet:
+            return
+        dt = time.perf_counter() - self.t0
+        left = (self.total - self.done) * dt / self.new
+        bar = "#" * round(20 * self.done / self.total)
+        print(
+            f"[jaxgpis] [{bar:<20}] {self.done}/{self.total} runs  ({label})  "
+            f"{dt:.0f} s elapsed, ~{left:.0f} s left",
+            flush=True,
+        )
+
+
+def run_explore(ap: argparse.ArgumentParser, args) -> dict:
+    """The ``explore`` subcommand (arguments already parsed)."""
+    if args.physics != "ideal":
+        ap.error(
+            f"argument --physics: {args.physics!r} is not yet wired into `jaxgpis explore`; "
+            "use --physics ideal (the physics loops run from Python: jaxgpis.sim.rollout)"
+        )
+    try:
+        shape, tag = parse_object(args.object)
+    except ValueError as e:
+        ap.error(f"argument OBJECT: {e}")
+    over = _explore_config(ap, args)
+    _require_out(ap, args.out)
+    settings = _settings(args, tag, over)
+    records = _prepare_out(ap, args, settings)
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxgpis import experiments
+    from jaxgpis.io import append_jsonl
+
+    strategies, seeds = tuple(args.strategies or STRATEGIES), tuple(range(args.seeds))
+    runs_dir = args.out / "runs"
+    done = experiments.finished_runs(records, runs_dir)
+    done = {k: v for k, v in done.items() if k[0] in strategies and k[1] in seeds}
+    total = len(strategies) * len(seeds)
+    bar = Progress(total, len(done), args.quiet)
+    if done:
+        _log(f"resuming: {len(done)} of {total} runs already finished", args.quiet)
+    _log(f"exploring {args.object} with {', '.join(strategies)}; {args.budget} m", args.quiet)
+
+    def finished(strat, seed, result):
+        append_jsonl(args.out / RUN_LOG, experiments.save_run(result, runs_dir, seed))
+        bar.step(f"{strat}, seed {seed}: {result.status}")
+
+    t0 = time.perf_counter()
+    results = experiments.compare(
+        shape, strategies, args.budget, seeds, not args.quiet, done, finished, **over
+    )
+    travels = [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t < args.budget] + [args.budget]
+    extra = {"settings": settings, "runs": _run_rows(results)}
+    info = experiments.write_outputs(results, args.out, shape, tag, extra, travels)
+    info["files"] += _write_surfaces(results, args.out, tag, shape)
+    print(experiments.format_table(experiments.summary_table(results, travels)), flush=True)
+    _log(
+        f"finished in {time.perf_counter() - t0:.0f} s; wrote {len(info['files'])} files to "
+        f"{args.out} (see `jaxgpis report {args.out}`)",
+        args.quiet,
+    )
+    return info
+
+
+def _run_rows(results: dict) -> list[dict]:
+    def last(a):
+        return float(a[-1]) if len(a) else math.nan
+
+    return [
+        {
+            "strategy": s,
+            "seed": k,
+            "status": r.status,
+            "travel": last(r.travel),
+            "n_points": int(r.n_points[-1]) if len(r.n_points) else 0,
+            "uncertainty": last(r.uncertainty),
+            "hausdorff": last(r.hausdorff),
+        }
+        for (s, k), r in results.items()
+    ]
+
+
+def _write_surfaces(results: dict, out: Path, tag: str, shape) -> list[str]:
+    """Per strategy (first seed): the learned surface (PLY with colours, OBJ) and the path."""
+    import jaxgpis as gp
+
+    files = []
+    seed0 = min(k for _, k in results)
+    for (strat, seed), r in results.items():
+        if seed != seed0:
+            continue
+        if r.mesh is not None and not r.mesh.is_empty:
+            for ext, write in (("ply", gp.write_ply), ("obj", gp.write_obj)):
+                path = out / f"{tag}_{strat}_surface.{ext}"
+                atomic_write(path, lambda tmp, w=write, m=r.mesh: w(tmp, m))
+                files.append(str(path))
+        kind = np.where(r.in_contact, "contact", "free").tolist() + ["touch"] * len(r.touches)
+        P = np.vstack([r.path.reshape(-1, 3), r.touches.reshape(-1, 3)])
+        rows = zip(P, kind, strict=True)
+        lines = ["x,y,z,kind"] + [f"{p[0]:.9g},{p[1]:.9g},{p[2]:.9g},{c}" for p, c in rows]
+        path = out / f"{tag}_{strat}_path.csv"
+        files.append(str(atomic_write(path, "\n".join(lines) + "\n")))
+    truth = out / f"{tag}_truth_points.npy"
+    pts = shape.sample_surface(3000, 0)
+    files.append(str(atomic_write(truth, lambda tmp: np.save(tmp, pts))))
+    return files
+
+
+# ---------------------------------------------------------------------------------------------
+# scene, report, demo, sphere
+
+
+def run_scene(ap: argparse.ArgumentParser, args) -> Path:
+    """The ``scene`` subcommand: the MJCF of the object, the table and the robot."""
+    try:
+        shape, _ = parse_object(args.object)
+    except ValueError as e:
+        ap.error(f"argument OBJECT: {e}")
+    out = Path(args.output)
+    _require_out(ap, out.parent)
+    try:
+        from jaxgpis.sim.physics.scene import make_scene
+    except ImportError as e:
+        ap.error(f"scenes need MuJoCo: pip install 'jaxgpis[sim]' ({e})")
+    try:
+        scene = make_scene(shape, robot=args.robot)
+    except ValueError as e:
+        ap.error(f"argument OBJECT: {e}")
+    atomic_write(out, scene.xml)
+    _log(f"wrote {out}; open it with: python -m mujoco.viewer --mjcf {out}", args.quiet)
+    return out
+
+
+def run_report(ap: argparse.ArgumentParser, args) -> Path:
+    """The ``report`` subcommand: one self-contained HTML page of an explore folder."""
+    from jaxgpis import report
+    from jaxgpis.io import FileFormatError
+
+    folder = Path(args.folder)
+    if not (folder / SETTINGS_FILE).is_file():
+        ap.error(f"argument OUT: {folder} holds no `jaxgpis explore` results ({SETTINGS_FILE})")
+    out = Path(args.output) if args.output else folder / "report.html"
+    _require_out(ap, out.parent)
+    try:
+        path = report.write_report(folder, out)
+    except (FileFormatError, ImportError) as e:
+        ap.error(str(e))
+    _log(f"wrote {path}", args.quiet)
+    return path
 
 
 def demo_sphere(out: Path, n: int = 400, resolution: int = 64, seed: int = 0) -> dict:
@@ -49,8 +388,8 @@ def demo_sphere(out: Path, n: int = 400, resolution: int = 64, seed: int = 0) ->
     r = np.linalg.norm(mesh.vertices, axis=1)
     touched = mesh.vertices[:, 0] + 0.3 * mesh.vertices[:, 2] > -0.2 * radius
     out.mkdir(parents=True, exist_ok=True)
-    gp.write_ply(out / "sphere_gpis.ply", mesh)
-    gp.write_obj(out / "sphere_gpis.obj", mesh)
+    atomic_write(out / "sphere_gpis.ply", lambda tmp: gp.write_ply(tmp, mesh))
+    atomic_write(out / "sphere_gpis.obj", lambda tmp: gp.write_obj(tmp, mesh))
     plot_mesh(
         mesh,
         out / "sphere_gpis.png",
@@ -69,7 +408,7 @@ def demo_sphere(out: Path, n: int = 400, resolution: int = 64, seed: int = 0) ->
         "mean_variance_untouched": float(mesh.variance[~touched].mean()),
         "seconds": elapsed,
     }
-    (out / "sphere_summary.json").write_text(json.dumps(summary, indent=2))
+    atomic_write(out / "sphere_summary.json", json.dumps(summary, indent=2))
     _log(
         f"mesh: {summary['vertices']} vertices; U = {U:.4f}; "
         f"max radius error on the touched side {summary['radius_error_touched_side_max']:.4f} m"
@@ -78,7 +417,9 @@ def demo_sphere(out: Path, n: int = 400, resolution: int = 64, seed: int = 0) ->
     return summary
 
 
-def explore_box(out: Path, budget: float = 4.0, seeds=(0,), strategies=None) -> dict:
+def explore_box(
+    out: Path, budget: float = 4.0, seeds=(0,), strategies=None, quiet: bool = False
+) -> dict:
     """The main job: explore the paper's 50 x 50 x 25 cm box with every strategy.
 
     Writes Fig. 3e/3f (uncertainty and Hausdorff against travel), each strategy's final mesh
@@ -88,43 +429,89 @@ def explore_box(out: Path, budget: float = 4.0, seeds=(0,), strategies=None) -> 
 
     jax.config.update("jax_enable_x64", True)
     from jaxgpis import experiments, shapes
-    from jaxgpis.sim.kinematic import STRATEGIES
 
     box = shapes.Box()
     strategies = strategies or STRATEGIES
-    _log(f"exploring the box with {', '.join(strategies)}; budget {budget} m per run")
+    _log(f"exploring the box with {', '.join(strategies)}; budget {budget} m per run", quiet)
     t = time.perf_counter()
-    results = experiments.compare(box, strategies, budget=budget, seeds=seeds, checkpoint=0.25)
-    info = experiments.write_outputs(results, out, box, tag="box")
-    print(
-        experiments.format_table(
-            experiments.summary_table(
-                results, [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t <= budget]
-            )
-        ),
-        flush=True,
+    results = experiments.compare(
+        box, strategies, budget=budget, seeds=seeds, checkpoint=0.25, progress=not quiet
     )
-    _log(f"finished in {time.perf_counter() - t:.0f} s; wrote:")
+    info = experiments.write_outputs(results, out, box, tag="box")
+    travels = [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t <= budget]
+    print(experiments.format_table(experiments.summary_table(results, travels)), flush=True)
+    _log(f"finished in {time.perf_counter() - t:.0f} s; wrote:", quiet)
     for f in info["files"]:
-        print(f"    {f}", flush=True)
+        _log(f"    {f}", quiet)
     return info
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="jaxgpis", description=__doc__)
+def build_parser() -> argparse.ArgumentParser:
+    """The ``jaxgpis`` argument parser (subcommands explore, report, scene, demo, sphere)."""
+    ap = argparse.ArgumentParser(
+        prog="jaxgpis", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = ap.add_subparsers(dest="cmd", required=True)
+    quiet = {"action": "store_true", "help": "no progress output"}
+    strat = {"nargs": "+", "choices": STRATEGIES, "metavar": "STRATEGY"}
+    strat["help"] = f"one or more of {', '.join(STRATEGIES)} (default: all)"
+
+    e = sub.add_parser("explore", help="explore an object with strategies x seeds")
+    e.set_defaults(parser=e)
+    e.add_argument("object", metavar="OBJECT", help=OBJECT_HELP)
+    e.add_argument("--strategies", **strat)
+    e.add_argument("--model", choices=MODELS, default=None, help="the GP model (default paper)")
+    e.add_argument("--budget", type=positive_float, default=2.0, help="travel per run (m)")
+    e.add_argument("--seeds", type=positive_int, default=1, help="number of seeds")
+    e.add_argument("--normals", choices=("none", "tangent", "gradient"), default="none")
+    e.add_argument("--physics", choices=PHYSICS, default="ideal", help="simulator (ideal)")
+    e.add_argument("--resolution", type=positive_int, default=None, help="mesh cells per axis")
+    e.add_argument("--checkpoint", type=positive_float, default=0.25, help="metric spacing (m)")
+    e.add_argument("--out", type=Path, default=Path("out"), help="output folder")
+    e.add_argument("--resume", action="store_true", help="skip the runs finished in --out")
+    e.add_argument("--quiet", **quiet)
+
+    r = sub.add_parser("report", help="one self-contained HTML page of an explore folder")
+    r.set_defaults(parser=r)
+    r.add_argument("folder", metavar="OUT", help="a folder written by `jaxgpis explore`")
+    r.add_argument("-o", "--output", default=None, help="HTML file (default OUT/report.html)")
+    r.add_argument("--quiet", **quiet)
+
+    s = sub.add_parser("scene", help="write the MuJoCo scene (MJCF) of an object and a robot")
+    s.set_defaults(parser=s)
+    s.add_argument("object", metavar="OBJECT", help=OBJECT_HELP)
+    s.add_argument("--robot", choices=("probe", "arm"), default="probe")
+    s.add_argument("-o", "--output", default="scene.xml", help="MJCF file (default scene.xml)")
+    s.add_argument("--quiet", **quiet)
+
     d = sub.add_parser("demo", help="the main job: explore the box with every strategy")
+    d.set_defaults(parser=d)
     d.add_argument("--out", type=Path, default=Path("out"))
-    d.add_argument("--budget", type=float, default=4.0, help="travel per run (m)")
-    d.add_argument("--seeds", type=int, default=1, help="number of seeds")
-    d.add_argument("--strategies", nargs="*", default=None)
-    s = sub.add_parser("sphere", help="fit a GPIS to touched points on a sphere, write its mesh")
-    s.add_argument("--out", type=Path, default=Path("out"))
-    s.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    if args.cmd == "demo":
-        explore_box(args.out, args.budget, tuple(range(args.seeds)), args.strategies)
+    d.add_argument("--budget", type=positive_float, default=4.0, help="travel per run (m)")
+    d.add_argument("--seeds", type=positive_int, default=1, help="number of seeds")
+    d.add_argument("--strategies", **strat)
+    d.add_argument("--quiet", **quiet)
+    sp = sub.add_parser("sphere", help="fit a GPIS to touched points on a sphere, write its mesh")
+    sp.set_defaults(parser=sp)
+    sp.add_argument("--out", type=Path, default=Path("out"))
+    sp.add_argument("--seed", type=int, default=0)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    ap = args.parser  # the subcommand's parser: its errors read "jaxgpis explore: error: ..."
+    if args.cmd == "explore":
+        run_explore(ap, args)
+    elif args.cmd == "report":
+        run_report(ap, args)
+    elif args.cmd == "scene":
+        run_scene(ap, args)
+    elif args.cmd == "demo":
+        _require_out(ap, args.out)
+        explore_box(args.out, args.budget, tuple(range(args.seeds)), args.strategies, args.quiet)
     elif args.cmd == "sphere":
+        _require_out(ap, args.out)
         demo_sphere(args.out, seed=args.seed)
     return 0
 

@@ -1,17 +1,27 @@
-"""Strategy comparisons (the paper's Fig. 3e/3f) shared by the CLI and the benchmarks."""
+"""Strategy comparisons (the paper's Fig. 3e/3f) shared by the CLI and the benchmarks.
+
+:func:`compare` runs strategies x seeds, :func:`summary_table` / :func:`format_table` summarise
+them, :func:`write_outputs` writes the pictures, meshes and numbers (every file atomically, see
+:mod:`jaxgpis.io`), and :func:`save_run` / :func:`load_run` store one finished run on disk and read
+it back exactly (the resume point of ``jaxgpis explore``).
+"""
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
 
+from jaxgpis.io import FileFormatError, atomic_write
 from jaxgpis.shapes import Shape
 from jaxgpis.sim.kinematic import STRATEGIES, ExploreResult, explore
+from jaxgpis.surface import SurfaceMesh
 
 LABELS = {
     "greedy": "greedy (eq. 28)",
@@ -35,13 +45,35 @@ def compare(
     budget: float = 4.0,
     seeds=(0,),
     progress: bool = True,
+    done: dict[tuple[str, int], ExploreResult] | None = None,
+    callback: Callable[[str, int, ExploreResult], None] | None = None,
     **config,
 ) -> dict[tuple[str, int], ExploreResult]:
-    """Run every strategy for every seed (same start direction per seed for all strategies)."""
+    """Run every strategy for every seed (same start direction per seed for all strategies).
+
+    Args:
+        shape: the true object.
+        strategies: strategy names (:data:`~jaxgpis.sim.kinematic.STRATEGIES`).
+        budget: travel per run (m).
+        seeds: the seeds; seed ``k`` fixes the start direction and the run's randomness.
+        progress: print a line per run and per checkpoint.
+        done: runs already finished (e.g. read back with :func:`load_run`); they are not run
+            again and are returned as given.
+        callback: ``f(strategy, seed, result)`` called as each new run finishes (e.g. to log
+            it to disk).
+        **config: :class:`~jaxgpis.sim.kinematic.ExploreConfig` fields.
+
+    Returns:
+        ``{(strategy, seed): result}`` in seed-major order.
+    """
     out = {}
+    done = done or {}
     fixed_direction = config.pop("start_direction", None)
     for seed in seeds:
         for strat in strategies:
+            if (strat, seed) in done:
+                out[strat, seed] = done[strat, seed]
+                continue
             if progress:
                 print(
                     f"[jaxgpis] {type(shape).__name__}: {strat}, seed {seed}, budget {budget} m",
@@ -62,9 +94,13 @@ def compare(
                 dt = time.perf_counter() - t
                 print(
                     f"[jaxgpis]   done in {dt:.1f} s: U={r.uncertainty[-1]:.4f}  "
-                    f"Hausdorff={r.hausdorff[-1]:.4f} m  points={r.n_points[-1]}",
+                    f"Hausdorff={r.hausdorff[-1]:.4f} m  points={r.n_points[-1]}"
+                    if len(r.travel)
+                    else f"[jaxgpis]   {r.status}: {r.message}",
                     flush=True,
                 )
+            if callback is not None:
+                callback(strat, seed, out[strat, seed])
     return out
 
 
@@ -102,15 +138,62 @@ def travel_to_reach(result: ExploreResult, threshold: float, field: str = "hausd
     return float(result.travel[k[0]]) if len(k) else math.inf
 
 
-def write_outputs(results: dict, out: Path, shape: Shape, tag: str = "box") -> dict:
-    """Fig. 3e/3f as pictures, the final meshes with their paths, and the numbers as CSV/JSON."""
+def _ordered(results: dict) -> list[str]:
+    return sorted({s for s, _ in results}, key=lambda s: list(STRATEGIES).index(s))
+
+
+def history_rows(results: dict, tag: str) -> list[dict]:
+    """One row per (strategy, seed, checkpoint): travel, points, U, Hausdorff, Chamfer."""
+    rows = []
+    for (strat, seed), r in results.items():
+        for i in range(len(r.travel)):
+            rows.append(
+                {
+                    "shape": tag,
+                    "strategy": strat,
+                    "seed": seed,
+                    "travel": float(r.travel[i]),
+                    "n_points": int(r.n_points[i]),
+                    "uncertainty": float(r.uncertainty[i]),
+                    "hausdorff": float(r.hausdorff[i]),
+                    "chamfer": float(r.chamfer[i]),
+                }
+            )
+    return rows
+
+
+def write_outputs(
+    results: dict,
+    out: Path,
+    shape: Shape,
+    tag: str = "box",
+    extra: dict | None = None,
+    travels=(0.5, 1.0, 2.0, 4.0, 8.0),
+) -> dict:
+    """Fig. 3e/3f as pictures, the final meshes with their paths, and the numbers as CSV/JSON.
+
+    Args:
+        results: ``{(strategy, seed): ExploreResult}`` from :func:`compare`.
+        out: output folder (created).
+        shape: the true object (its characteristic size scales the 5 % Hausdorff target).
+        tag: file name prefix.
+        extra: more keys for the summary JSON (e.g. the settings of the run).
+        travels: travel lengths (m) of the summary table.
+
+    Returns:
+        ``{"summary": the summary dict, "files": [paths written]}``. Every file is written
+        atomically; runs without a contact are left out of the curves and pictures.
+    """
     from jaxgpis.plot import plot_curves, plot_mesh
 
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    strategies = sorted({s for s, _ in results}, key=lambda s: list(STRATEGIES).index(s))
+    strategies = _ordered(results)
     curves_u, curves_h = {}, {}
     for strat in strategies:
-        runs = [r for (s, _), r in results.items() if s == strat]
+        runs = [r for (s, _), r in results.items() if s == strat and len(r.travel)]
+        if not runs:
+            continue
         grid = np.linspace(0, min(r.travel[-1] for r in runs), 60)
         U = np.array([[r.at(t) for t in grid] for r in runs])
         H = np.array([[r.at(t, "hausdorff") for t in grid] for r in runs])
@@ -151,30 +234,19 @@ def write_outputs(results: dict, out: Path, shape: Shape, tag: str = "box") -> d
                     paths=paths,
                 )
             )
-    rows = []
-    for (strat, seed), r in results.items():
-        for i in range(len(r.travel)):
-            rows.append(
-                {
-                    "shape": tag,
-                    "strategy": strat,
-                    "seed": seed,
-                    "travel": float(r.travel[i]),
-                    "n_points": int(r.n_points[i]),
-                    "uncertainty": float(r.uncertainty[i]),
-                    "hausdorff": float(r.hausdorff[i]),
-                    "chamfer": float(r.chamfer[i]),
-                }
-            )
-    with (out / f"{tag}_history.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    rows = history_rows(results, tag)
+    fields = ["shape", "strategy", "seed", "travel", "n_points", "uncertainty"]
+    fields += ["hausdorff", "chamfer"]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    w.writerows(rows)
+    files.append(atomic_write(out / f"{tag}_history.csv", buf.getvalue()))
     size = shape.characteristic_size
     summary = {
         "shape": tag,
         "characteristic_size_m": size,
-        "table": summary_table(results),
+        "table": summary_table(results, travels),
         "travel_to_5pct_hausdorff_m": {
             strat: [
                 travel_to_reach(results[strat, s], 0.05 * size)
@@ -183,14 +255,27 @@ def write_outputs(results: dict, out: Path, shape: Shape, tag: str = "box") -> d
             for strat in strategies
         },
         "seconds": {f"{s}/{k}": r.seconds for (s, k), r in results.items()},
+        **(extra or {}),
     }
-    (out / f"{tag}_summary.json").write_text(json.dumps(summary, indent=2, default=float))
-    files += [out / f"{tag}_history.csv", out / f"{tag}_summary.json"]
+    text = json.dumps(summary, indent=2, default=float)
+    files.append(atomic_write(out / f"{tag}_summary.json", text))
     return {"summary": summary, "files": [str(f) for f in files]}
 
 
 def format_table(rows: list[dict]) -> str:
-    """A fixed-width text table of :func:`summary_table` rows."""
+    """A fixed-width text table of :func:`summary_table` rows.
+
+    One number per cell when every row comes from a single seed; otherwise the median over the
+    seeds and its range, ``median [min, max]``.
+    """
+    if all(r.get("seeds", 1) == 1 for r in rows):
+        lines = [f"{'strategy':>14} {'travel':>6} {'U':>10} {'Hausdorff (m)':>14}"]
+        for r in rows:
+            lines.append(
+                f"{r['strategy']:>14} {r['travel']:6.1f} {r['U_median']:10.4f} "
+                f"{r['H_median']:14.4f}"
+            )
+        return "\n".join(lines)
     lines = [
         f"{'strategy':>14} {'travel':>6} {'U median [min, max]':>28} "
         f"{'Hausdorff median [min, max] (m)':>34}"
@@ -202,3 +287,78 @@ def format_table(rows: list[dict]) -> str:
             f"{r['H_median']:14.4f} [{r['H_min']:.4f}, {r['H_max']:.4f}]"
         )
     return "\n".join(lines)
+
+
+_HISTORIES = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
+_ARRAYS = ("path", "in_contact", "touches")
+
+
+def save_run(result: ExploreResult, folder: Path, seed: int) -> dict:
+    """Store one finished run: its arrays in ``folder/<strategy>_seed<seed>.npz`` (atomically).
+
+    Returns:
+        A JSON-able record (strategy, seed, status, message, seconds, the histories and the
+        npz file name) for the run log; :func:`load_run` rebuilds the result from it exactly.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    name = f"{result.strategy}_seed{seed}.npz"
+    arrays = {k: np.asarray(getattr(result, k)) for k in _HISTORIES + _ARRAYS}
+    if arrays["normal_error"].shape != arrays["travel"].shape:  # None before the metric existed
+        arrays["normal_error"] = np.full(arrays["travel"].shape, np.nan)
+    if result.mesh is not None:
+        for k in SurfaceMesh._fields:
+            v = getattr(result.mesh, k)
+            if v is not None:
+                arrays[f"mesh_{k}"] = np.asarray(v)
+    atomic_write(folder / name, lambda tmp: np.savez(tmp, **arrays))
+    return {
+        "strategy": result.strategy,
+        "seed": int(seed),
+        "status": result.status,
+        "message": result.message,
+        "seconds": float(result.seconds),
+        "file": name,
+        **{k: np.asarray(arrays[k], float).tolist() for k in _HISTORIES},
+    }
+
+
+def load_run(record: dict, folder: Path) -> ExploreResult:
+    """The :class:`ExploreResult` of a :func:`save_run` record (``state`` is None).
+
+    Raises:
+        FileFormatError: the record or its npz file is missing or unreadable.
+    """
+    path = Path(folder) / str(record.get("file", ""))
+    try:
+        with np.load(path) as z:
+            a = {k: z[k] for k in z.files}
+        mesh = None
+        if "mesh_vertices" in a:
+            mesh = SurfaceMesh(
+                a["mesh_vertices"], a["mesh_faces"], a["mesh_normals"], a.get("mesh_variance")
+            )
+        return ExploreResult(
+            strategy=record["strategy"],
+            status=record["status"],
+            travel=a["travel"],
+            n_points=a["n_points"],
+            uncertainty=a["uncertainty"],
+            hausdorff=a["hausdorff"],
+            chamfer=a["chamfer"],
+            state=None,
+            path=a["path"],
+            in_contact=a["in_contact"],
+            touches=a["touches"],
+            mesh=mesh,
+            seconds=float(record["seconds"]),
+            message=record.get("message", ""),
+            normal_error=a["normal_error"],
+        )
+    except (OSError, KeyError, ValueError) as e:
+        raise FileFormatError(f"cannot read the finished run {path}: {e}") from None
+
+
+def finished_runs(records: Iterable[dict], folder: Path) -> dict[tuple[str, int], ExploreResult]:
+    """``{(strategy, seed): result}`` of run-log records (a later record of a run wins)."""
+    return {(r["strategy"], int(r["seed"])): load_run(r, folder) for r in records}

@@ -1,10 +1,16 @@
-"""Pictures (matplotlib, optional extra ``jaxgpis[plot]``): meshes coloured by variance, curves."""
+"""Pictures (matplotlib, optional extra ``jaxgpis[plot]``): meshes coloured by variance, curves.
+
+Pictures are written atomically (:func:`jaxgpis.io.atomic_write`): a failed or killed write
+leaves no half-written image.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+
+from jaxgpis.io import atomic_write
 
 
 def _plt():
@@ -60,8 +66,10 @@ def plot_mesh(mesh, path, title: str = "", paths=(), points=None, elev=25, azim=
     ax.set_title(title)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=130))
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -83,6 +91,8 @@ def plot_curves(curves: dict, path, xlabel: str, ylabel: str, title: str = "", l
     ax.set_title(title)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=130))
+    finally:
+        plt.close(fig)
     return path
