@@ -68,6 +68,11 @@ def positive_int(text: str) -> int:
     return _number(int, text, lambda v: v >= 1, "an integer >= 1")
 
 
+def resolution(text: str) -> int:
+    """argparse type: grid cells per axis, 8 to 256 (memory grows with its cube)."""
+    return _number(int, text, lambda v: 8 <= v <= 256, "an integer from 8 to 256")
+
+
 def parse_object(spec: str):
     """The shape and a file-name tag of an OBJECT argument (see ``OBJECT_HELP``).
 
@@ -219,6 +224,9 @@ class Progress:
 
 def run_explore(ap: argparse.ArgumentParser, args) -> dict:
     """The ``explore`` subcommand (arguments already parsed)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
     if args.physics != "ideal":
         ap.error(
             f"argument --physics: {args.physics!r} is not yet wired into `jaxgpis explore`; "
@@ -233,9 +241,6 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
     settings = _settings(args, tag, over)
     records = _prepare_out(ap, args, settings)
 
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
     from jaxgpis import experiments
     from jaxgpis.io import append_jsonl
 
@@ -258,9 +263,9 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
         shape, strategies, args.budget, seeds, not args.quiet, done, finished, **over
     )
     travels = [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t < args.budget] + [args.budget]
-    extra = {"settings": settings, "runs": _run_rows(results)}
+    extra = {"settings": settings, "runs": experiments.final_rows(results)}
     info = experiments.write_outputs(results, args.out, shape, tag, extra, travels)
-    info["files"] += _write_surfaces(results, args.out, tag, shape)
+    info["files"] += experiments.write_surfaces(results, args.out, tag, shape)
     print(experiments.format_table(experiments.summary_table(results, travels)), flush=True)
     _log(
         f"finished in {time.perf_counter() - t0:.0f} s; wrote {len(info['files'])} files to "
@@ -268,50 +273,6 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
         args.quiet,
     )
     return info
-
-
-def _run_rows(results: dict) -> list[dict]:
-    def last(a):
-        return float(a[-1]) if len(a) else math.nan
-
-    return [
-        {
-            "strategy": s,
-            "seed": k,
-            "status": r.status,
-            "travel": last(r.travel),
-            "n_points": int(r.n_points[-1]) if len(r.n_points) else 0,
-            "uncertainty": last(r.uncertainty),
-            "hausdorff": last(r.hausdorff),
-        }
-        for (s, k), r in results.items()
-    ]
-
-
-def _write_surfaces(results: dict, out: Path, tag: str, shape) -> list[str]:
-    """Per strategy (first seed): the learned surface (PLY with colours, OBJ) and the path."""
-    import jaxgpis as gp
-
-    files = []
-    seed0 = min(k for _, k in results)
-    for (strat, seed), r in results.items():
-        if seed != seed0:
-            continue
-        if r.mesh is not None and not r.mesh.is_empty:
-            for ext, write in (("ply", gp.write_ply), ("obj", gp.write_obj)):
-                path = out / f"{tag}_{strat}_surface.{ext}"
-                atomic_write(path, lambda tmp, w=write, m=r.mesh: w(tmp, m))
-                files.append(str(path))
-        kind = np.where(r.in_contact, "contact", "free").tolist() + ["touch"] * len(r.touches)
-        P = np.vstack([r.path.reshape(-1, 3), r.touches.reshape(-1, 3)])
-        rows = zip(P, kind, strict=True)
-        lines = ["x,y,z,kind"] + [f"{p[0]:.9g},{p[1]:.9g},{p[2]:.9g},{c}" for p, c in rows]
-        path = out / f"{tag}_{strat}_path.csv"
-        files.append(str(atomic_write(path, "\n".join(lines) + "\n")))
-    truth = out / f"{tag}_truth_points.npy"
-    pts = shape.sample_surface(3000, 0)
-    files.append(str(atomic_write(truth, lambda tmp: np.save(tmp, pts))))
-    return files
 
 
 # ---------------------------------------------------------------------------------------------
@@ -465,7 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seeds", type=positive_int, default=1, help="number of seeds")
     e.add_argument("--normals", choices=("none", "tangent", "gradient"), default="none")
     e.add_argument("--physics", choices=PHYSICS, default="ideal", help="simulator (ideal)")
-    e.add_argument("--resolution", type=positive_int, default=None, help="mesh cells per axis")
+    e.add_argument("--resolution", type=resolution, default=None, help="mesh cells per axis")
     e.add_argument("--checkpoint", type=positive_float, default=0.25, help="metric spacing (m)")
     e.add_argument("--out", type=Path, default=Path("out"), help="output folder")
     e.add_argument("--resume", action="store_true", help="skip the runs finished in --out")

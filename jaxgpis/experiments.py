@@ -262,6 +262,61 @@ def write_outputs(
     return {"summary": summary, "files": [str(f) for f in files]}
 
 
+def final_rows(results: dict) -> list[dict]:
+    """One row per run: strategy, seed, status and the final travel, points, U and Hausdorff."""
+
+    def last(a):
+        return float(a[-1]) if len(a) else math.nan
+
+    return [
+        {
+            "strategy": s,
+            "seed": k,
+            "status": r.status,
+            "travel": last(r.travel),
+            "n_points": int(r.n_points[-1]) if len(r.n_points) else 0,
+            "uncertainty": last(r.uncertainty),
+            "hausdorff": last(r.hausdorff),
+        }
+        for (s, k), r in results.items()
+    ]
+
+
+def write_surfaces(results: dict, out: Path, tag: str, shape: Shape) -> list[str]:
+    """The learned surfaces and paths of the first seed, and samples of the true surface.
+
+    Writes, per strategy, ``<tag>_<strategy>_surface.ply`` (vertex colours and a ``quality``
+    property = GP variance) and ``.obj``, and ``<tag>_<strategy>_path.csv`` (columns x, y, z,
+    kind = contact / free / touch); and ``<tag>_truth_points.npy``, (3000, 3) samples of the true
+    surface. Every file atomically.
+
+    Returns:
+        The paths written.
+    """
+    from jaxgpis.surface import write_obj, write_ply
+
+    files = []
+    seed0 = min(k for _, k in results)
+    for (strat, seed), r in results.items():
+        if seed != seed0:
+            continue
+        if r.mesh is not None and not r.mesh.is_empty:
+            for ext, write in (("ply", write_ply), ("obj", write_obj)):
+                path = out / f"{tag}_{strat}_surface.{ext}"
+                atomic_write(path, lambda tmp, w=write, m=r.mesh: w(tmp, m))
+                files.append(str(path))
+        kind = np.where(r.in_contact, "contact", "free").tolist() + ["touch"] * len(r.touches)
+        P = np.vstack([r.path.reshape(-1, 3), r.touches.reshape(-1, 3)])
+        rows = zip(P, kind, strict=True)
+        lines = ["x,y,z,kind"] + [f"{p[0]:.9g},{p[1]:.9g},{p[2]:.9g},{c}" for p, c in rows]
+        path = out / f"{tag}_{strat}_path.csv"
+        files.append(str(atomic_write(path, "\n".join(lines) + "\n")))
+    truth = out / f"{tag}_truth_points.npy"
+    pts = shape.sample_surface(3000, 0)
+    files.append(str(atomic_write(truth, lambda tmp: np.save(tmp, pts))))
+    return files
+
+
 def format_table(rows: list[dict]) -> str:
     """A fixed-width text table of :func:`summary_table` rows.
 

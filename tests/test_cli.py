@@ -1,0 +1,369 @@
+"""The command line on small sizes: explore / report / scene / demo / sphere, bad arguments,
+atomic writes, the HTML report in headless Chromium, and a real SIGKILL followed by --resume."""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxgpis import experiments
+from jaxgpis.cli import main, parse_object
+from jaxgpis.io import FileFormatError, atomic_write, check_writable_dir, read_json, read_jsonl
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ["--budget", "0.3", "--resolution", "16", "--checkpoint", "0.1"]
+EXPLORE = ["explore", "sphere:0.15", "--strategies", "random_probe", "active_probe"]
+EXPLORE += ["--seeds", "2", *SMALL]
+SUMMARY_KEYS = {"shape", "characteristic_size_m", "table", "travel_to_5pct_hausdorff_m"}
+SUMMARY_KEYS |= {"seconds", "settings", "runs"}
+
+
+@pytest.fixture(scope="module")
+def explored(tmp_path_factory) -> Path:
+    """One uninterrupted explore run (2 strategies x 2 seeds), shared by several tests."""
+    out = tmp_path_factory.mktemp("explore")
+    assert main([*EXPLORE, "--quiet", "--out", str(out)]) == 0
+    return out
+
+
+def _numbers(summary: dict) -> dict:
+    """The summary's results (everything but the wall times)."""
+    return {k: summary[k] for k in ("table", "travel_to_5pct_hausdorff_m", "runs")}
+
+
+def test_explore_writes_every_file(explored):
+    trimesh = pytest.importorskip("trimesh")
+    tag = "sphere"
+    for strat in ("random_probe", "active_probe"):
+        ply = trimesh.load(explored / f"{tag}_{strat}_surface.ply", process=False)
+        colors = np.asarray(ply.visual.vertex_colors)
+        assert len(ply.vertices) > 50 and colors.shape == (len(ply.vertices), 4)
+        assert len(np.unique(colors[:, :3], axis=0)) > 10  # the variance colours vary
+        obj = trimesh.load(explored / f"{tag}_{strat}_surface.obj", process=False)
+        assert len(obj.faces) == len(ply.faces)
+        with (explored / f"{tag}_{strat}_path.csv").open() as fh:
+            rows = list(csv.DictReader(fh))
+        assert rows and set(rows[0]) == {"x", "y", "z", "kind"}
+        assert {r["kind"] for r in rows} <= {"contact", "free", "touch"}
+        assert (explored / f"{tag}_{strat}_mesh.png").read_bytes()[:4] == b"\x89PNG"
+    for fig in ("uncertainty", "hausdorff"):
+        assert (explored / f"{tag}_{fig}.png").read_bytes()[:4] == b"\x89PNG"
+    summary = read_json(explored / f"{tag}_summary.json")
+    assert SUMMARY_KEYS <= set(summary)
+    assert {r["strategy"] for r in summary["table"]} == {"random_probe", "active_probe"}
+    assert all(r["seeds"] == 2 and r["travel"] == 0.3 for r in summary["table"])
+    assert len(summary["runs"]) == 4 and summary["settings"]["object"] == "sphere:0.15"
+    with (explored / f"{tag}_history.csv").open() as fh:
+        hist = list(csv.DictReader(fh))
+    assert {(r["strategy"], r["seed"]) for r in hist} == {
+        (s, k) for s in ("random_probe", "active_probe") for k in "01"
+    }
+    assert len(read_jsonl(explored / "runs.jsonl")) == 4
+    assert np.load(explored / f"{tag}_truth_points.npy").shape == (3000, 3)
+    # no temporary files left behind by the atomic writes
+    assert not [p for p in explored.rglob(".*") if p.is_file()]
+
+
+def test_table_one_number_per_cell_for_one_seed():
+    row = {"strategy": "greedy", "travel": 1.0, "U_median": 0.3199, "U_min": 0.3199}
+    row |= {"U_max": 0.3199, "H_median": 0.02, "H_min": 0.02, "H_max": 0.02}
+    one = experiments.format_table([{**row, "seeds": 1}])
+    assert "[" not in one and "0.3199" in one and "median" not in one
+    many = experiments.format_table([{**row, "seeds": 3, "U_min": 0.3, "U_max": 0.4}])
+    assert "median [min, max]" in many and "[0.3000, 0.4000]" in many
+
+
+BAD = [
+    (["explore", "sphere", "--budget", "-1"], "argument --budget"),
+    (["explore", "sphere", "--budget", "nan"], "argument --budget"),
+    (["explore", "sphere", "--budget", "inf"], "argument --budget"),
+    (["explore", "sphere", "--budget", "0"], "argument --budget"),
+    (["explore", "sphere", "--seeds", "0"], "argument --seeds"),
+    (["explore", "sphere", "--strategies", "nope"], "argument --strategies"),
+    (["explore", "sphere", "--strategies"], "argument --strategies"),
+    (["explore", "sphere", "--model", "nope"], "argument --model"),
+    (["explore", "sphere", "--resolution", "100000"], "argument --resolution"),
+    (["explore", "sphere", "--normals", "sideways"], "argument --normals"),
+    (["explore", "teapot"], "unknown object"),
+    (["explore", "box:1,2"], "box takes 1 or 3 dimensions"),
+    (["explore", "sphere:abc"], "dimensions must be numbers"),
+    (["explore", "torus:0.1,0.2"], "minor_radius"),
+    (["explore", "missing.stl"], "no such mesh file"),
+    (["explore", "sphere", "--physics", "mjx"], "not yet wired"),
+    (["demo", "--seeds", "0"], "argument --seeds"),
+    (["demo", "--budget", "-1"], "argument --budget"),
+    (["demo", "--strategies", "nope"], "argument --strategies"),
+    (["scene", "sphere", "--robot", "crane"], "argument --robot"),
+]
+
+
+@pytest.mark.parametrize(("argv", "message"), BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_arguments_exit_2(argv, message, tmp_path, capsys):
+    out = tmp_path / "out"
+    extra = [] if argv[0] == "scene" else ["--out", str(out)]
+    with pytest.raises(SystemExit) as e:
+        main([*argv, *extra])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "error:" in err and message in err, err
+    assert not out.exists() or not any(out.iterdir())  # nothing computed, nothing left behind
+
+
+def test_unwritable_out_is_refused_before_computing(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    for argv in (["explore", "sphere"], ["demo"], ["sphere"]):
+        t = time.perf_counter()
+        with pytest.raises(SystemExit) as e:
+            main([*argv, "--out", str(blocker / "sub")])
+        assert e.value.code == 2 and time.perf_counter() - t < 5
+        assert "argument --out" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["report", str(tmp_path)])  # a folder without explore results
+    assert "holds no `jaxgpis explore` results" in capsys.readouterr().err
+
+
+SUBPROCESS_BAD = [
+    (["explore", "sphere", "--budget", "-1"], "argument --budget"),
+    (["explore", "x:1"], "argument OBJECT"),
+]
+
+
+@pytest.mark.parametrize(("argv", "message"), SUBPROCESS_BAD)
+def test_bad_arguments_in_a_subprocess(argv, message, tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-m", "jaxgpis.cli", *argv, "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert p.returncode == 2 and message in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.startswith("usage: jaxgpis explore")
+
+
+def test_parse_object(tmp_path):
+    from jaxgpis import shapes
+
+    assert np.allclose(parse_object("box:0.5,0.4,0.25")[0].size, (0.5, 0.4, 0.25))
+    assert parse_object("sphere:0.2")[0].radius == 0.2
+    c, _ = parse_object("cylinder:0.15,0.3")
+    assert (c.radius, c.height) == (0.15, 0.3)
+    t, _ = parse_object("torus:0.2,0.07")
+    assert (t.major_radius, t.minor_radius) == (0.2, 0.07)
+    assert isinstance(parse_object("bowl")[0], shapes.Bowl)
+    trimesh = pytest.importorskip("trimesh")
+    stl = tmp_path / "my part.stl"
+    trimesh.creation.box((0.2, 0.1, 0.1)).export(stl)
+    m, tag = parse_object(str(stl))
+    assert isinstance(m, shapes.Mesh) and tag == "my_part"
+    try:
+        parse_object("003_cracker_box")
+    except ValueError as e:  # no YCB loader or data here: a clear message, not a traceback
+        assert "YCB object '003_cracker_box'" in str(e)
+
+
+def test_atomic_write_and_run_log(tmp_path):
+    target = tmp_path / "f.json"
+    atomic_write(target, '{"a": 1}')
+
+    def fail(tmp):
+        Path(tmp).write_text("partial")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(target, fail)
+    assert read_json(target) == {"a": 1} and os.listdir(tmp_path) == ["f.json"]
+    target.write_text("{garbage")
+    with pytest.raises(FileFormatError, match="not a JSON file"):
+        read_json(target)
+    log = tmp_path / "runs.jsonl"
+    log.write_text('{"a": 1}\n{"b": 2}\n{"c": ')  # the last line cut off by a kill
+    assert read_jsonl(log) == [{"a": 1}, {"b": 2}]
+    log.write_text('{"a": 1}\nnot json\n{"b": 2}\n')
+    with pytest.raises(FileFormatError, match="line 2"):
+        read_jsonl(log)
+    assert check_writable_dir(tmp_path / "new" / "dir") is None
+    assert "not a directory" in check_writable_dir(target)
+
+
+def test_scene_loads_in_mujoco(tmp_path):
+    mujoco = pytest.importorskip("mujoco")
+    for robot, nu in (("probe", 6), ("arm", 7)):
+        out = tmp_path / robot / "scene.xml"
+        assert main(["scene", "box:0.5,0.5,0.25", "--robot", robot, "-o", str(out), "--quiet"]) == 0
+        m = mujoco.MjModel.from_xml_path(str(out))
+        assert m.nu == nu and m.ngeom >= 3
+    stl = tmp_path / "part.stl"
+    pytest.importorskip("trimesh").creation.box((0.2, 0.1, 0.1)).export(stl)
+    main(["scene", str(stl), "-o", str(tmp_path / "mesh.xml"), "--quiet"])
+    assert mujoco.MjModel.from_xml_path(str(tmp_path / "mesh.xml")).nmesh == 1
+
+
+def test_demo_and_sphere_small(tmp_path, capsys):
+    argv = ["demo", "--budget", "0.25", "--strategies", "random_probe", "--out", str(tmp_path)]
+    assert main([*argv, "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "median" not in out and "[" not in out  # one seed: one number per cell
+    assert SUMMARY_KEYS - {"settings", "runs"} <= set(read_json(tmp_path / "box_summary.json"))
+    assert main(["sphere", "--out", str(tmp_path)]) == 0
+    assert read_json(tmp_path / "sphere_summary.json")["vertices"] > 100
+
+
+def test_kill_and_resume_gives_the_same_summary(explored, tmp_path, capsys):
+    """SIGKILL a real explore process after its first run is logged; --resume finishes it."""
+    out = tmp_path / "killed"
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxgpis.cli", *EXPLORE, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=ROOT,
+        env=env,
+    )
+    try:
+        # the second run starts right after the first one's record is fsync'd to runs.jsonl
+        for line in proc.stdout:
+            if "active_probe, seed 0, budget" in line:
+                break
+        else:
+            pytest.fail("the explore process ended before its second run")
+        assert len(read_jsonl(out / "runs.jsonl")) == 1
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert len(read_jsonl(out / "runs.jsonl")) < 4
+    assert not (out / "sphere_summary.json").exists()
+    assert main([*EXPLORE, "--out", str(out), "--resume"]) == 0
+    assert "runs already finished" in capsys.readouterr().out
+    assert len(read_jsonl(out / "runs.jsonl")) == 4
+    resumed = read_json(out / "sphere_summary.json")
+    assert _numbers(resumed) == _numbers(read_json(explored / "sphere_summary.json"))
+    # a resume with other settings is refused
+    with pytest.raises(SystemExit) as e:
+        main([*EXPLORE[:-6], "--budget", "0.5", "--out", str(out), "--resume"])
+    assert e.value.code == 2 and "other settings" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------
+# the HTML report in a real headless browser
+
+
+def _browser() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def render(html_file: Path, png: Path, timeout: float = 60.0) -> dict:
+    """Load a page in headless Chromium over the DevTools protocol; screenshot it.
+
+    Returns:
+        ``{"errors": [console errors and uncaught exceptions], "rect": the 3-D view's
+        bounding box (CSS pixels)}``; the screenshot is written to ``png``.
+    """
+    from websockets.sync.client import connect
+
+    with tempfile.TemporaryDirectory() as profile:
+        proc = subprocess.Popen(
+            [
+                _browser(), "--headless", "--no-sandbox", "--disable-gpu",
+                "--enable-unsafe-swiftshader", "--use-angle=swiftshader", "--no-first-run",
+                f"--user-data-dir={profile}", "--remote-debugging-port=0",
+                "--window-size=1200,900", "about:blank",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        try:
+            port_file, t0 = Path(profile) / "DevToolsActivePort", time.time()
+            while not (port_file.exists() and len(port_file.read_text().split()) >= 2):
+                assert time.time() - t0 < timeout, "chromium did not start"
+                time.sleep(0.1)
+            port = int(port_file.read_text().split()[0])
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list") as r:
+                page = next(t for t in json.load(r) if t["type"] == "page")
+            with connect(page["webSocketDebuggerUrl"], max_size=None) as ws:
+                return _drive(ws, html_file, png, timeout)
+        finally:
+            proc.kill()
+            proc.wait(timeout=30)
+
+
+def _drive(ws, html_file: Path, png: Path, timeout: float) -> dict:
+    errors, ids = [], iter(range(1, 10**6))
+
+    def call(method, **params):
+        i = next(ids)
+        ws.send(json.dumps({"id": i, "method": method, "params": params}))
+        while True:
+            msg = json.loads(ws.recv(timeout=timeout))
+            if msg.get("id") == i:
+                return msg.get("result", {})
+            m, p = msg.get("method"), msg.get("params", {})
+            if m == "Runtime.consoleAPICalled" and p["type"] in ("error", "assert"):
+                args = (a.get("value", a.get("description")) for a in p["args"])
+                errors.append(" ".join(map(str, args)))
+            elif m == "Runtime.exceptionThrown":
+                d = p["exceptionDetails"]
+                errors.append(d.get("exception", {}).get("description") or d.get("text"))
+            elif m == "Log.entryAdded" and p["entry"]["level"] == "error":
+                errors.append(p["entry"]["text"])
+
+    for domain in ("Runtime", "Log", "Page"):
+        call(f"{domain}.enable")
+    call("Page.navigate", url=html_file.resolve().as_uri())
+    js = (
+        "(() => { const g = document.getElementById('scene3d');"
+        " const c = g && g.querySelector('canvas');"
+        " if (!c || !g._fullLayout) return null; const r = g.getBoundingClientRect();"
+        " return [r.x, r.y, r.width, r.height]; })()"
+    )
+    t0, rect = time.time(), None
+    while rect is None and time.time() - t0 < timeout:
+        time.sleep(0.25)
+        rect = call("Runtime.evaluate", expression=js, returnByValue=True)["result"].get("value")
+    time.sleep(1.5)  # let WebGL draw the first frame
+    call("Runtime.evaluate", expression="1")  # collect the events of that time
+    shot = call("Page.captureScreenshot", format="png")
+    png.write_bytes(base64.b64decode(shot["data"]))
+    return {"errors": errors, "rect": rect}
+
+
+def test_report_renders_in_headless_chromium(explored, tmp_path):
+    pytest.importorskip("plotly")
+    pytest.importorskip("websockets")
+    PIL = pytest.importorskip("PIL.Image")
+    html_file = tmp_path / "report.html"
+    assert main(["report", str(explored), "-o", str(html_file), "--quiet"]) == 0
+    text = html_file.read_text()
+    assert "<script" in text and 'src="http' not in text  # self-contained: plotly.js inlined
+    if _browser() is None:
+        pytest.skip("no chromium (run .ci/ensure-chromium)")
+    png = tmp_path / "report.png"
+    res = render(html_file, png)
+    assert res["rect"] is not None, "the 3-D view did not appear"
+    assert res["errors"] == [], res["errors"]
+    x, y, w, h = (int(v) for v in res["rect"])
+    img = np.asarray(PIL.open(png).convert("RGB"))[max(y, 0) : y + h, max(x, 0) : x + w]
+    colors = np.unique(img.reshape(-1, 3), axis=0)
+    r, g, b = (img[..., k].astype(int) for k in range(3))
+    shaded = ((r - b > 60) | (b - r > 60)).mean()  # the variance colour scale (red/blue)
+    assert len(colors) > 500 and shaded > 0.02, (len(colors), shaded)
