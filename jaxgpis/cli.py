@@ -21,7 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgpis.io import atomic_write, check_writable_dir
+from jaxgpis.io import (
+    FileFormatError,
+    append_jsonl,
+    atomic_write,
+    check_writable_dir,
+    read_json,
+    read_jsonl,
+    remove_stale_temporaries,
+)
 from jaxgpis.sim.kinematic import STRATEGIES
 
 MODELS = ("paper", "prior")
@@ -182,9 +190,9 @@ def _settings(args, tag: str, over: dict) -> dict:
 
 def _prepare_out(ap, args, settings: dict) -> list[dict]:
     """Check/start the run log in ``args.out``; returns the finished runs' records to reuse."""
-    from jaxgpis.io import FileFormatError, read_json, read_jsonl
-
     out, log = args.out, args.out / RUN_LOG
+    for folder in (out, out / "runs"):  # left by a killed run
+        remove_stale_temporaries(folder)
     if args.resume and (out / SETTINGS_FILE).exists():
         try:
             old = read_json(out / SETTINGS_FILE)
@@ -242,7 +250,6 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
     records = _prepare_out(ap, args, settings)
 
     from jaxgpis import experiments
-    from jaxgpis.io import append_jsonl
 
     strategies, seeds = tuple(args.strategies or STRATEGIES), tuple(range(args.seeds))
     runs_dir = args.out / "runs"
@@ -303,7 +310,6 @@ def run_scene(ap: argparse.ArgumentParser, args) -> Path:
 def run_report(ap: argparse.ArgumentParser, args) -> Path:
     """The ``report`` subcommand: one self-contained HTML page of an explore folder."""
     from jaxgpis import report
-    from jaxgpis.io import FileFormatError
 
     folder = Path(args.folder)
     if not (folder / SETTINGS_FILE).is_file():

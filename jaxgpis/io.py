@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["FileFormatError", "append_jsonl", "atomic_write", "check_writable_dir", "read_json"]
-__all__ += ["read_jsonl"]
+__all__ += ["read_jsonl", "remove_stale_temporaries"]
 
 
 def _umask() -> int:
@@ -30,6 +30,7 @@ def _umask() -> int:
 
 
 _UMASK = _umask()
+_TMP = ".tmp-"  # temporary files are named ".<stem>.tmp-<random><suffix>"
 
 
 class FileFormatError(ValueError):
@@ -66,7 +67,8 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], Any]) ->
         Whatever the write raises; the temporary file is removed and ``path`` is unchanged.
     """
     path = Path(path)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
+    prefix = f".{path.stem}{_TMP}"
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=prefix, suffix=path.suffix)
     tmp = Path(tmp_name)
     try:
         if callable(data):
@@ -88,6 +90,20 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], Any]) ->
         raise
     _fsync_dir(path.parent)
     return path
+
+
+def remove_stale_temporaries(folder: str | Path) -> int:
+    """Delete the temporary files that killed :func:`atomic_write` calls left in ``folder``.
+
+    Returns:
+        How many were removed. Call it only when no other process writes to ``folder``.
+    """
+    n = 0
+    for p in Path(folder).glob(f".*{_TMP}*"):
+        if p.is_file():
+            p.unlink(missing_ok=True)
+            n += 1
+    return n
 
 
 def append_jsonl(path: str | Path, record: dict) -> None:

@@ -74,7 +74,7 @@ def _scene_figure(go, runs: dict, truth: np.ndarray, title: str):
                 go.Mesh3d(
                     x=V[:, 0], y=V[:, 1], z=V[:, 2], i=F[:, 0], j=F[:, 1], k=F[:, 2],
                     intensity=var, colorscale="RdBu_r", name=f"{strat}: learned surface",
-                    colorbar={"title": {"text": "GP variance"}}, opacity=0.9, visible=vis,
+                    colorbar={"title": {"text": "GP variance"}}, opacity=0.75, visible=vis,
                     showlegend=True, flatshading=False,
                 )
             )  # fmt: skip

@@ -21,7 +21,14 @@ import pytest
 
 from jaxgpis import experiments
 from jaxgpis.cli import main, parse_object
-from jaxgpis.io import FileFormatError, atomic_write, check_writable_dir, read_json, read_jsonl
+from jaxgpis.io import (
+    FileFormatError,
+    atomic_write,
+    check_writable_dir,
+    read_json,
+    read_jsonl,
+    remove_stale_temporaries,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ["--budget", "0.3", "--resolution", "16", "--checkpoint", "0.1"]
@@ -198,6 +205,16 @@ def test_atomic_write_and_run_log(tmp_path):
         read_jsonl(log)
     assert check_writable_dir(tmp_path / "new" / "dir") is None
     assert "not a directory" in check_writable_dir(target)
+    (tmp_path / ".f.tmp-abc.json").write_text("left by a kill")
+    assert remove_stale_temporaries(tmp_path) == 1 and not list(tmp_path.glob(".*"))
+
+
+def test_report_without_plotly_is_a_clear_error(explored, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "plotly", None)  # import plotly raises ImportError
+    with pytest.raises(SystemExit) as e:
+        main(["report", str(explored), "-o", str(explored / "x.html")])
+    assert e.value.code == 2 and "pip install 'jaxgpis[report]'" in capsys.readouterr().err
+    assert not (explored / "x.html").exists()
 
 
 def test_scene_loads_in_mujoco(tmp_path):
