@@ -30,9 +30,8 @@ from jaxgpis.io import (
     read_jsonl,
     remove_stale_temporaries,
 )
-from jaxgpis.sim.kinematic import STRATEGIES
+from jaxgpis.sim.kinematic import MODELS, STRATEGIES
 
-MODELS = ("paper", "prior")
 PHYSICS = ("ideal", "mjx", "c")
 PRIMITIVES = {  # name: (constructor argument names, example)
     "box": (("size",), "box:0.5,0.5,0.25"),
@@ -157,8 +156,6 @@ def _require_out(ap: argparse.ArgumentParser, out: Path) -> None:
 
 def _explore_config(ap, args) -> dict:
     """ExploreConfig overrides from the arguments, validated by building the config."""
-    import dataclasses
-
     from jaxgpis.sim.kinematic import ExploreConfig
 
     over = {"normals": args.normals, "checkpoint": args.checkpoint}
@@ -166,10 +163,7 @@ def _explore_config(ap, args) -> dict:
         over["mesh_resolution"] = args.resolution
         over["plan_resolution"] = min(32, args.resolution)
     if args.model is not None:
-        if "model" in {f.name for f in dataclasses.fields(ExploreConfig)}:
-            over["model"] = args.model
-        elif args.model != "paper":
-            ap.error(f"argument --model: {args.model!r} is not supported by this jaxgpis yet")
+        over["model"] = args.model
     try:
         ExploreConfig(**over)
     except (TypeError, ValueError) as e:
@@ -427,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(parser=e)
     e.add_argument("object", metavar="OBJECT", help=OBJECT_HELP)
     e.add_argument("--strategies", **strat)
-    e.add_argument("--model", choices=MODELS, default=None, help="the GP model (default paper)")
+    e.add_argument("--model", choices=MODELS, default=None, help="surface model (paper)")
     e.add_argument("--budget", type=positive_float, default=2.0, help="travel per run (m)")
     e.add_argument("--seeds", type=positive_int, default=1, help="number of seeds")
     e.add_argument("--normals", choices=("none", "tangent", "gradient"), default="none")
