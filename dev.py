@@ -55,6 +55,10 @@ def main(argv: list[str]) -> int:
         if task == "demo":
             run(PY, "-m", "jaxgpis.cli", "demo", *rest)
         elif task == "test":
+            # the HTML report test needs a headless browser: installed from the system's
+            # packages when missing (the test skips itself where that is impossible)
+            if os.name == "posix":
+                run("bash", ROOT / ".ci" / "ensure-chromium")
             run(PY, "-m", "pytest", "-q", *rest)
         elif task == "test-slow":
             run(PY, "-m", "pytest", "-q", "-m", "slow", *rest)
