@@ -4,13 +4,14 @@ runs, isolation of a diverged run, no_contact. Same scene/config as tests/test_r
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 pytest.importorskip("mujoco.mjx")
 
 from jaxgpis.sim.physics.config import probe_controller_params, stack_configs  # noqa: E402
-from jaxgpis.sim.physics.mjx_loop import batch_rollout, rollout  # noqa: E402
+from jaxgpis.sim.physics.mjx_loop import batch_rollout, rollout, rollout_fn  # noqa: E402
 
 DURATION = 2.0
 
@@ -28,7 +29,7 @@ def _batch_configs(cfg):
         dataclasses.replace(
             cfg, controller=p._replace(kd_joint=p.kd_joint * 1.2), start_jitter=0.003
         ),
-        dataclasses.replace(cfg, controller=p._replace(k_n=float("nan"))),  # diverges
+        cfg,  # poisoned after stacking (k_n = NaN): diverges
         dataclasses.replace(cfg, start_direction=(1.0, 0.0, 0.0)),  # away: no contact
     ]
     return cfgs
@@ -38,14 +39,25 @@ def _batch_configs(cfg):
 def batch(scene, cfg):
     cfgs = _batch_configs(cfg)
     keys = jax.random.split(jax.random.key(3), len(cfgs))
-    res = jax.tree.map(np.asarray, batch_rollout(scene, stack_configs(cfgs), keys))
+    stacked = stack_configs(cfgs)
+    # stack_configs refuses a NaN gain: poison member 6 behind its back, as a corrupted sweep
+    # would, to test the jitted guard
+    stacked.controller.k_n[6] = np.nan
+    cfgs[6] = jax.tree.map(lambda a: a[6], stacked)  # pytree rebuilds are not re-checked
+    res = jax.tree.map(np.asarray, batch_rollout(scene, stacked, keys))
     return cfgs, keys, res
 
 
 def test_batch_equals_single_runs(scene, batch):
     cfgs, keys, res = batch
     for i, c in enumerate(cfgs):
-        one = jax.tree.map(np.asarray, rollout(scene, c, keys[i]))
+        if i == 6:  # the poisoned member: rollout() would refuse it; call the program itself
+            f, d0 = rollout_fn(scene, c)
+            one = jax.tree.map(
+                np.asarray, f(scene.mjx_model, d0, jax.tree.map(jnp.asarray, c), keys[i])
+            )
+        else:
+            one = jax.tree.map(np.asarray, rollout(scene, c, keys[i]))
         b = res.take(i)
         assert int(b.status) == int(one.status), i
         np.testing.assert_allclose(b.tip, one.tip, atol=1e-6, err_msg=f"run {i}")

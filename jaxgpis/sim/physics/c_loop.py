@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Callable
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +25,15 @@ import numpy as np
 from jaxgpis.control import limit_force_init
 from jaxgpis.sim.physics import core
 from jaxgpis.sim.physics.config import IK_EVERY, SLOW_EVERY, RolloutConfig
-from jaxgpis.sim.physics.result import DIVERGED, NO_CONTACT, OK, RolloutResult
+from jaxgpis.sim.physics.planning import PlanDriver, inactive_plan
+from jaxgpis.sim.physics.result import (
+    DIVERGED,
+    DIVERGED_FORCE,
+    DIVERGED_PENETRATION,
+    OK,
+    RolloutResult,
+    final_status,
+)
 from jaxgpis.sim.physics.sensing import tip_contact_mj
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -56,7 +64,7 @@ class JittedController(NamedTuple):
 def jitted_controller(robot: core.Robot, capacity: int) -> JittedController:
     """The jitted controller pieces for ``robot`` and a GPIS of ``capacity`` (cached)."""
     init = jax.jit(lambda cfg, key: core.slow_init(cfg, key, capacity, jnp.result_type(float)))
-    slow = jax.jit(core.slow_tick, static_argnums=5)
+    slow = jax.jit(core.slow_tick, static_argnums=5)  # plan: None (greedy) or a PathPlan
     ik = jax.jit(functools.partial(core.ik_refs, robot=robot))
     pd = jax.jit(functools.partial(core.pd, robot=robot))
     to_joint = jax.jit(robot.task_to_joint)
@@ -82,22 +90,37 @@ def _tip(scene: Scene, robot: core.Robot, m: mujoco.MjModel, d: mujoco.MjData) -
     return d.site_xpos[scene.tip_site].copy()
 
 
-def rollout_c(scene: Scene, config: RolloutConfig, key: jax.Array) -> RolloutResult:
+def rollout_c(
+    scene: Scene,
+    config: RolloutConfig,
+    key: jax.Array,
+    *,
+    policy: Any = None,
+    segment_ticks: int = 5,
+    max_waypoints: int = 128,
+    bounds_margin: float = 0.05,
+) -> RolloutResult:
     """One exploration run on C MuJoCo with the controller of
-    :func:`~jaxgpis.sim.physics.mjx_loop.rollout`.
+    :func:`~jaxgpis.sim.physics.mjx_loop.rollout` (same arguments, same statuses).
 
     Returns a :class:`~jaxgpis.sim.physics.result.RolloutResult` of numpy arrays (no metrics;
-    pass it to :func:`~jaxgpis.sim.physics.result.add_metrics`). A non-finite state stops the run
-    (``diverged``) and the remaining history repeats the last finite tick.
+    pass it to :func:`~jaxgpis.sim.physics.result.add_metrics`). A state that leaves physical
+    bounds (non-finite, penetration beyond ``max_penetration``, force beyond ``force_bound *
+    f_max``) stops the run at its last good 5 Hz tick (``diverged*``) and the remaining history
+    repeats it. With a ``policy`` it is asked for a plan every ``segment_ticks`` 5 Hz ticks
+    (:class:`~jaxgpis.sim.physics.planning.PlanDriver`).
     """
     core.check_scene(scene)
     m = scene.mj_model
     h = float(m.opt.timestep)
+    config = config.resolved(scene)
     n_slow, cap = config.n_slow(h), config.gp_capacity(h)
+    if policy is not None:
+        n_slow = -(-n_slow // segment_ticks) * segment_ticks
     dtype = jnp.result_type(float)
     # duration and capacity do not enter the jitted pieces: normalise them so that runs of other
     # lengths reuse the compiled controller (they are static, i.e. part of the cache key)
-    cfg = dataclasses.replace(config.as_arrays(dtype), duration=0.0, capacity=None)
+    cfg = dataclasses.replace(config.as_arrays(dtype), duration=1.0, capacity=None)
     robot = core.robot_of(scene)
     ctl = jitted_controller(robot, cap)
     qa, da, act = scene.qpos_adr, scene.dof_adr, scene.actuator_ids
@@ -106,10 +129,20 @@ def rollout_c(scene: Scene, config: RolloutConfig, key: jax.Array) -> RolloutRes
     a_f = h / (tau + h)
     kick_tick = int(config.kick_tick)
     kick = np.asarray(config.kick_velocity, float)
+    pen_bound = float(config.max_penetration)
+    f_bound = float(config.force_bound) * float(config.controller.f_max)
+    driver = plan = None
+    if policy is not None:
+        driver = PlanDriver(policy, scene.shape.bounds(bounds_margin), max_waypoints, dtype)
+        plan = inactive_plan(max_waypoints, dtype)
 
     slow, offset = ctl.init(cfg, key)
     d = scene.make_mj_data()
-    d.qpos[qa] += np.asarray(ctl.to_joint(d.qpos[qa].copy(), offset))
+    reason = OK
+    if np.isfinite(np.asarray(offset)).all():
+        d.qpos[qa] += np.asarray(ctl.to_joint(d.qpos[qa].copy(), offset))
+    else:
+        reason = DIVERGED  # a non-finite start: frozen at the home pose
     mujoco.mj_forward(m, d)
     slow = slow._replace(origin=jnp.asarray(_tip(scene, robot, m, d)))
     lf = limit_force_init(dtype)
@@ -118,13 +151,22 @@ def rollout_c(scene: Scene, config: RolloutConfig, key: jax.Array) -> RolloutRes
     travel = 0.0
     slow_recs: list[_SlowRecord] = []
     TIP, FN, INC, Q = [], [], [], []
-    diverged = False
+    x_home = _tip(scene, robot, m, d)
+    last = _SlowRecord(d.time, 0.0, 0, False, np.zeros(3), np.zeros(3))
     for j in range(n_slow):
-        if not diverged:
+        if reason == OK:
+            if driver is not None and j > 0 and j % segment_ticks == 0:
+                new = driver.update(slow, travel)
+                if new is not None:
+                    plan = new
+                    slow = slow._replace(wp_index=jnp.zeros((), jnp.int32))
+            good = (d.qpos.copy(), d.qvel.copy(), d.time, lf, force, slow, travel)
+            good_stats = (touched, t_first, n_after, n_con, f_sum, f_peak, pen_max)
             _, cn, _ = tip_contact_mj(scene, d)
             t_now = d.time
             x1 = _tip(scene, robot, m, d)
-            slow, sensed = ctl.slow(slow, cfg, x1, force, cn, scene.tip_radius)
+            tip0, fn0 = x1, float(np.linalg.norm(force))
+            slow, sensed = ctl.slow(slow, cfg, x1, force, cn, scene.tip_radius, plan)
             contacted = bool(slow.contacted)
             tips, fns, qs_rec = [], [], []
             for k in range(j * SLOW_EVERY, (j + 1) * SLOW_EVERY):
@@ -155,26 +197,55 @@ def rollout_c(scene: Scene, config: RolloutConfig, key: jax.Array) -> RolloutRes
                 tips.append(x1)
                 fns.append(float(np.linalg.norm(force)))
                 qs_rec.append(d.qpos[qa].copy())
-            if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
-                diverged = True
-                tips, fns = [TIP[-1] if TIP else x0] * SLOW_EVERY, [0.0] * SLOW_EVERY
-                qs_rec = [Q[-1] if Q else scene.home_qpos[qa]] * SLOW_EVERY
+            finite = np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+            finite = finite and np.isfinite(force).all() and np.isfinite(np.asarray(lf.integral))
+            if not finite:
+                reason = DIVERGED
+            elif pen_max > pen_bound:
+                reason = DIVERGED_PENETRATION
+            elif f_peak > f_bound:
+                reason = DIVERGED_FORCE
+            if reason != OK:  # back to the last good tick (as the MJX loop keeps it)
+                d.qpos[:], d.qvel[:], d.time, lf, force, slow, travel = good
+                touched, t_first, n_after, n_con, f_sum, f_peak, pen_max = good_stats
+                tips, fns = [tip0] * SLOW_EVERY, [fn0] * SLOW_EVERY
+                qs_rec = [good[0][qa].copy()] * SLOW_EVERY
             qu = np.asarray(slow.query)
             last = _SlowRecord(
-                t_now, travel, int(slow.gp.n), bool(sensed), qu, qu + np.asarray(slow.direction)
+                t_now,
+                good[6],
+                int(slow.gp.n),
+                bool(sensed) and reason == OK,
+                qu,
+                qu + np.asarray(slow.direction),
             )
+        else:
+            tips = [TIP[-1] if TIP else x_home] * SLOW_EVERY
+            fns = [FN[-1] if FN else 0.0] * SLOW_EVERY
+            qs_rec = [Q[-1] if Q else d.qpos[qa].copy()] * SLOW_EVERY
         slow_recs.append(last)
         TIP.extend(tips), FN.extend(fns), INC.extend(f > thr for f in fns), Q.extend(qs_rec)
-    status = DIVERGED if diverged else (OK if bool(slow.contacted) else NO_CONTACT)
+    travel_hist = np.array([r.travel for r in slow_recs])
+    sensed_hist = np.array([r.sensed for r in slow_recs])
+    status = final_status(
+        np.int32(reason),
+        np.bool_(bool(slow.contacted)),
+        travel_hist,
+        travel,
+        sensed_hist,
+        float(config.alpha),
+        float(config.stall_fraction),
+        config.stall_ticks(h),
+    )
     nan = np.full(n_slow, np.nan)
     return RolloutResult(
         status=np.int32(status),
         t=np.array([r.t for r in slow_recs]),
-        travel=np.array([r.travel for r in slow_recs]),
+        travel=travel_hist,
         n_points=np.array([r.n_points for r in slow_recs]),
         uncertainty=nan,
         hausdorff=nan.copy(),
-        sensed=np.array([r.sensed for r in slow_recs]),
+        sensed=sensed_hist,
         contact_fraction=n_con / max(n_after, 1),
         peak_force=f_peak,
         mean_force=f_sum / max(n_con, 1),

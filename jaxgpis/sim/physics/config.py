@@ -17,14 +17,17 @@ import numpy as np
 
 from jaxgpis.control import ControllerParams
 from jaxgpis.sim.physics.arm import approach_direction, arm_controller_params
+from jaxgpis.sim.physics.config_checks import approach_time, validate_config
 
 __all__ = [
     "IK_EVERY",
     "SLOW_EVERY",
     "RolloutConfig",
+    "approach_time",
     "arm_config",
     "probe_controller_params",
     "stack_configs",
+    "validate_config",
 ]
 
 IK_EVERY = 10  # physics steps per IK tick (1 kHz -> 100 Hz)
@@ -53,11 +56,23 @@ def probe_controller_params() -> ControllerParams:
     )
 
 
-@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class RolloutConfig:
     """One physics exploration run. Numeric fields are pytree leaves (sweepable with vmap; see
-    ``stack_configs``); ``duration``, ``capacity``, ``kernel``, ``max_substeps`` are static.
+    ``stack_configs``); ``duration``, ``explore_time``, ``stall_window``, ``capacity``,
+    ``kernel``, ``max_substeps``, ``acquisition``, ``n_desired``, ``height_c`` are static.
+
+    Length of a run: by default (``duration=None``) the run is the approach plus
+    ``explore_time`` seconds of exploration: the approach time follows from the scene (the tip's
+    start, ``start_direction`` and ``v_approach``; :func:`approach_time`), so that
+    ``rollout(make_scene(shape), RolloutConfig(), key)`` touches the object and explores for
+    ``explore_time`` whatever the start distance. An explicit ``duration`` is the total simulated
+    time, approach included (the behaviour before ``None`` became the default).
+    :meth:`resolved` fixes ``duration`` for a scene; the loops call it.
+
+    Numeric fields are checked when a config is made (concrete values only; under jit nothing is
+    checked) and when configs are stacked: a non-finite or out-of-range value raises a
+    ``ValueError`` naming the field and its range (:func:`validate_config`).
 
     Attributes:
         controller: :class:`~jaxgpis.control.ControllerParams` (gains, ``f_max``, ``v_n``, ...).
@@ -80,7 +95,21 @@ class RolloutConfig:
         tip_stiffness, tip_damping: arm only: Cartesian stiffness [N/m] and damping [N s/m] at
             the tip, see :func:`jaxgpis.sim.physics.core.pd`. 0 for the probe (whose slide joints
             are Cartesian already).
-        duration: simulated seconds (static; rounded up to whole 5 Hz ticks).
+        max_penetration: physical bound: a run whose tip penetrates deeper than this [m] is
+            frozen at its last good 5 Hz tick and flagged ``diverged_penetration`` (inf: off;
+            normal sliding stays below 1 mm).
+        force_bound: physical bound: a run whose filtered tip force exceeds ``force_bound *
+            f_max`` is frozen and flagged ``diverged_force`` (inf: off; the probe's impacts
+            peak at ~1.5 f_max, the arm's at ~10 f_max).
+        stall_fraction: a run that touched is flagged ``stalled`` when the tip travelled less
+            than ``stall_fraction`` of the strategy's nominal travel (``alpha`` per 5 Hz tick)
+            over the last ``stall_window`` seconds (see :mod:`~jaxgpis.sim.physics.result`).
+        duration: total simulated seconds (static; rounded up to whole 5 Hz ticks); None: the
+            approach time from the scene plus ``explore_time``.
+        explore_time: seconds of exploration after the approach when ``duration`` is None
+            (static).
+        stall_window: the window of the stall check [s] (static; judged only if the first
+            contact is at least this long before the end).
         capacity: GPIS capacity (static; default: one sample per 5 Hz tick, +8).
         kernel: GPIS kernel name (static).
         max_substeps: sub-steps of the projected reference (static).
@@ -106,7 +135,12 @@ class RolloutConfig:
     z_limit: Any = float("-inf")
     tip_stiffness: Any = 0.0
     tip_damping: Any = 0.0
-    duration: float = dataclasses.field(default=2.0, metadata=dict(static=True))
+    max_penetration: Any = 0.005
+    force_bound: Any = 20.0
+    stall_fraction: Any = 0.05
+    duration: float | None = dataclasses.field(default=None, metadata=dict(static=True))
+    explore_time: float = dataclasses.field(default=4.0, metadata=dict(static=True))
+    stall_window: float = dataclasses.field(default=1.0, metadata=dict(static=True))
     capacity: int | None = dataclasses.field(default=None, metadata=dict(static=True))
     kernel: str = dataclasses.field(default="imq", metadata=dict(static=True))
     max_substeps: int = dataclasses.field(default=4, metadata=dict(static=True))
@@ -119,6 +153,15 @@ class RolloutConfig:
             raise ValueError(
                 f'acquisition must be "variance" or "normal", got {self.acquisition!r}'
             )
+        validate_config(self)
+
+    def resolved(self, scene: Any) -> RolloutConfig:
+        """This config with a concrete ``duration`` for ``scene``: unchanged if ``duration`` is
+        set, else :func:`approach_time` (the longest over a stacked batch) + ``explore_time``."""
+        if self.duration is not None:
+            return self
+        t = approach_time(scene, self.start_direction, self.v_approach)
+        return dataclasses.replace(self, duration=float(t + self.explore_time))
 
     def statics(self) -> tuple:
         """The static fields (equal for all members of a batch)."""
@@ -127,8 +170,15 @@ class RolloutConfig:
         )
 
     def n_slow(self, timestep: float) -> int:
+        """5 Hz ticks of the run (needs a concrete ``duration``: see :meth:`resolved`)."""
+        if self.duration is None:
+            raise ValueError("duration is None: use config.resolved(scene) first")
         per = timestep * IK_EVERY * SLOW_EVERY
         return max(1, int(round(self.duration / per + 0.499999)))
+
+    def stall_ticks(self, timestep: float) -> int:
+        """``stall_window`` in 5 Hz ticks for a physics ``timestep`` [s]."""
+        return max(1, int(round(self.stall_window / (timestep * IK_EVERY * SLOW_EVERY))))
 
     def gp_capacity(self, timestep: float) -> int:
         return self.capacity or self.n_slow(timestep) + 8
@@ -154,6 +204,39 @@ class RolloutConfig:
         return self._cast(jnp.asarray, dtype)
 
 
+def _leaf_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    fs = dataclasses.fields(RolloutConfig)
+    leaves = tuple(f.name for f in fs if not f.metadata.get("static"))
+    return leaves, tuple(f.name for f in fs if f.metadata.get("static"))
+
+
+_LEAVES, _STATICS = _leaf_names()
+
+
+def _flatten_with_keys(c: RolloutConfig):
+    kids = tuple((jax.tree_util.GetAttrKey(n), getattr(c, n)) for n in _LEAVES)
+    return kids, tuple(getattr(c, n) for n in _STATICS)
+
+
+def _unflatten(statics: tuple, leaves: Any) -> RolloutConfig:
+    # pytree reconstruction (inside jit/vmap, tree.map, ...) does not run __init__: values are
+    # checked where a config is made or stacked, not on every internal rebuild
+    obj = object.__new__(RolloutConfig)
+    for n, v in zip(_LEAVES, leaves, strict=True):
+        object.__setattr__(obj, n, v)
+    for n, v in zip(_STATICS, statics, strict=True):
+        object.__setattr__(obj, n, v)
+    return obj
+
+
+jax.tree_util.register_pytree_with_keys(
+    RolloutConfig,
+    _flatten_with_keys,
+    _unflatten,
+    lambda c: (tuple(getattr(c, n) for n in _LEAVES), tuple(getattr(c, n) for n in _STATICS)),
+)
+
+
 def stack_configs(configs: list[RolloutConfig]) -> RolloutConfig:
     """Stack configurations into one whose numeric leaves have a leading batch axis.
 
@@ -166,6 +249,11 @@ def stack_configs(configs: list[RolloutConfig]) -> RolloutConfig:
     statics = {c.statics() for c in configs}
     if len(statics) != 1:
         raise ValueError(f"stack_configs: static fields differ between configurations: {statics}")
+    for i, c in enumerate(configs):
+        try:
+            validate_config(c)
+        except ValueError as e:
+            raise ValueError(f"stack_configs: configuration {i}: {e}") from None
     arrs = [c.as_numpy() for c in configs]
     return jax.tree.map(lambda *xs: np.stack(xs), *arrs)
 

@@ -31,9 +31,10 @@ from jaxgpis.gpis import GPISParams, GPISState
 from jaxgpis.numerics import safe_unit, value_and_jacfwd
 from jaxgpis.sim.physics import arm
 from jaxgpis.sim.physics.config import RolloutConfig
-from jaxgpis.strategies.greedy import greedy_direction
+from jaxgpis.strategies.policies import greedy_reference, path_reference
 
 __all__ = [
+    "PathPlan",
     "Robot",
     "Slow",
     "acquisition_of",
@@ -42,6 +43,7 @@ __all__ = [
     "gp_params",
     "ik_refs",
     "normal_estimate",
+    "path_step",
     "pd",
     "robot_of",
     "slow_init",
@@ -111,6 +113,22 @@ class Slow(NamedTuple):
     direction: jax.Array  # (3,) current greedy step d (zeros before contact)
     query: jax.Array  # (3,) estimated surface point the step was computed at
     origin: jax.Array  # (3,) tip centre at the start (the approach runs along a line from it)
+    wp_index: jax.Array  # () int32: next waypoint of the current PATH plan (see PathPlan)
+
+
+class PathPlan(NamedTuple):
+    """A ``PATH`` plan of :mod:`jaxgpis.strategies.policies` as fixed-size arrays for the jitted
+    5 Hz tick (:func:`slow_tick`); a host-side policy sets it between jitted segments.
+
+    Attributes:
+        active: () bool: follow the waypoints (False: the greedy strategy).
+        waypoints: (K, 3) path points, padded by repeating the last one.
+        count: () int32: the number of real waypoints (<= K).
+    """
+
+    active: jax.Array
+    waypoints: jax.Array
+    count: jax.Array
 
 
 def acquisition_of(cfg: RolloutConfig):
@@ -137,10 +155,12 @@ def slow_init(
     ``origin`` to the tip centre at the start (after the offset)."""
     k1, k2 = jax.random.split(key)
     gp = gpis.init(gp_params(cfg).cast(dtype), capacity, 3, dtype)
-    fallback = jax.random.normal(k2, (3,), dtype)  # first tangent direction (seeded)
+    # first tangent direction (seeded), projected at the first contact; 1e-3 stays above the
+    # "vanishing" threshold of greedy_direction in float32 (eps^0.75 = 6e-6) as in float64
+    fallback = jax.random.normal(k2, (3,), dtype)
     offset = cfg.start_jitter * jax.random.normal(k1, (3,), dtype)
     z = jnp.zeros(3, dtype)
-    return Slow(gp, jnp.asarray(False), z, fallback * 1e-6, z, z), offset
+    return Slow(gp, jnp.asarray(False), z, fallback * 1e-3, z, z, jnp.zeros((), jnp.int32)), offset
 
 
 def normal_estimate(slow: Slow, cfg: RolloutConfig, x: jax.Array) -> jax.Array:
@@ -152,6 +172,28 @@ def normal_estimate(slow: Slow, cfg: RolloutConfig, x: jax.Array) -> jax.Array:
     return jnp.where(ok, n_gp, n_start)
 
 
+def path_step(
+    gp: GPISState, xq: jax.Array, plan: PathPlan, index: jax.Array, reach: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """One 5 Hz step along a :class:`PathPlan` from the estimated surface point ``xq``.
+
+    The next waypoint is the one after the last waypoint (from ``index`` on) within ``reach`` of
+    ``xq``; the direction towards it is :func:`jaxgpis.strategies.policies.path_reference`
+    (projected into the estimated tangent plane, eq. 15).
+
+    Returns:
+        (unit direction (3,), new index () int32, () bool: still following, i.e. waypoints left).
+    """
+    K = plan.waypoints.shape[0]
+    ks = jnp.arange(K, dtype=jnp.int32)
+    near = jnp.linalg.norm(plan.waypoints - xq, axis=-1) < reach
+    near = near & (ks >= index) & (ks < plan.count)
+    index = jnp.maximum(index, jnp.max(jnp.where(near, ks + 1, 0))).astype(jnp.int32)
+    following = plan.active & (index < plan.count)
+    u, _ = path_reference(gp, xq, plan.waypoints[jnp.clip(index, 0, K - 1)])
+    return u, index, following
+
+
 def slow_tick(
     slow: Slow,
     cfg: RolloutConfig,
@@ -159,12 +201,20 @@ def slow_tick(
     force: jax.Array,
     cnormal: jax.Array,
     tip_radius: float,
+    plan: PathPlan | None = None,
 ) -> tuple[Slow, jax.Array]:
-    """Sensing + GP update + greedy strategy (5 Hz).
+    """Sensing + GP update + strategy step (5 Hz).
+
+    The step is the greedy one (eq. 28) by
+    :func:`jaxgpis.strategies.policies.greedy_reference`: where the projected gradient vanishes
+    (the symmetric first contact) the previous direction, else a tangent of the estimated
+    surface. With a :class:`PathPlan` that is active and has waypoints left, the step follows
+    the path instead (:func:`path_step`, length ``alpha``).
 
     Args:
         tip: (3,) tip centre; force: (3,) contact force on the tip; cnormal: (3,) unit contact
             normal (out of the object), zeros without contact.
+        plan: None (greedy; static) or the current :class:`PathPlan`.
 
     Returns:
         (new state, () bool: a contact was sensed).
@@ -188,9 +238,13 @@ def slow_tick(
     # greedy step at the estimated surface point below the tip
     n = normal_estimate(s, cfg, tip)
     xq = tip - tip_radius * n
-    d = greedy_direction(gp, xq, acquisition_of(cfg), cfg.alpha, fallback=slow.direction)
+    d = cfg.alpha * greedy_reference(gp, xq, slow.direction, acquisition_of(cfg), cfg.alpha)
+    index = slow.wp_index
+    if plan is not None:
+        u, index, following = path_step(gp, xq, plan, slow.wp_index, cfg.alpha)
+        d = jnp.where(following, cfg.alpha * u, d)
     d = jnp.where(contacted & jnp.all(jnp.isfinite(d)), d, slow.direction)
-    return s._replace(direction=d, query=xq), in_contact
+    return s._replace(direction=d, query=xq, wp_index=index), in_contact
 
 
 def ik_refs(

@@ -44,6 +44,7 @@ import numpy as np
 from jaxgpis.control import LimitForceState, limit_force_init
 from jaxgpis.sim.physics.config import IK_EVERY, SLOW_EVERY, RolloutConfig
 from jaxgpis.sim.physics.core import (
+    PathPlan,
     Slow,
     check_scene,
     filter_force,
@@ -53,7 +54,16 @@ from jaxgpis.sim.physics.core import (
     slow_init,
     slow_tick,
 )
-from jaxgpis.sim.physics.result import DIVERGED, NO_CONTACT, OK, RolloutResult, add_metrics
+from jaxgpis.sim.physics.planning import PlanDriver, inactive_plan
+from jaxgpis.sim.physics.result import (
+    DIVERGED,
+    DIVERGED_FORCE,
+    DIVERGED_PENETRATION,
+    OK,
+    RolloutResult,
+    add_metrics,
+    final_status,
+)
 from jaxgpis.sim.physics.scene import DEEP_CHAIN_COMPILER_OPTIONS
 from jaxgpis.sim.physics.sensing import tip_contact_mjx
 
@@ -71,7 +81,9 @@ __all__ = [
     "SlowCarry",
     "SlowRecord",
     "batch_rollout",
+    "bounds_reason",
     "compiler_options",
+    "finish",
     "rollout",
     "rollout_fn",
     "stats_init",
@@ -138,7 +150,8 @@ class SlowCarry(NamedTuple):
     physics: PhysicsCarry
     travel: jax.Array  # () as in IKCarry
     slow: Slow  # GP and exploration bookkeeping
-    diverged: jax.Array  # () bool: the state became non-finite (the run is frozen since)
+    diverged: jax.Array  # () bool: the state left physical bounds (the run is frozen since)
+    reason: jax.Array  # () int32: OK, or the DIVERGED* status saying why
 
 
 class IKRecord(NamedTuple):
@@ -161,28 +174,33 @@ class SlowRecord(NamedTuple):
     target: jax.Array  # (3,) query + step (eq. 28)
 
 
-def _run_one(
-    m: mjx.Model,
-    d0: mjx.Data,
-    cfg: RolloutConfig,
-    key: jax.Array,
-    *,
-    scene: Scene,
-    n_slow: int,
-    capacity: int,
-) -> RolloutResult:
+class _Loop(NamedTuple):
+    """The closures of one run's loop (built inside a jitted function)."""
+
+    init: Any  # (d0, key) -> SlowCarry
+    step: Any  # (SlowCarry, j, plan) -> (SlowCarry, (SlowRecord, IKRecord))
+
+
+def _loop(m: mjx.Model, cfg: RolloutConfig, scene: Scene, capacity: int) -> _Loop:
     from mujoco import mjx
 
-    dtype = d0.qpos.dtype
-    cfg = cfg.as_arrays(dtype)
     qa, da = np.asarray(scene.qpos_adr), np.asarray(scene.dof_adr)
     act = np.asarray(scene.actuator_ids)
     h = float(scene.mj_model.opt.timestep)
     robot = robot_of(scene)
-    slow, offset = slow_init(cfg, key, capacity, dtype)
-    d = d0.replace(qpos=d0.qpos.at[qa].add(robot.task_to_joint(d0.qpos[qa], offset)))
-    slow = slow._replace(origin=robot.pos(d.qpos[qa]))
     thr = cfg.contact_threshold
+
+    def init(d0: mjx.Data, key: jax.Array) -> SlowCarry:
+        dtype = d0.qpos.dtype
+        slow, offset = slow_init(cfg, key, capacity, dtype)
+        # a non-finite start (e.g. a NaN jitter) freezes the run at the home pose, flagged
+        ok0 = jnp.all(jnp.isfinite(offset))
+        offset = jnp.where(ok0, offset, 0.0)
+        d = d0.replace(qpos=d0.qpos.at[qa].add(robot.task_to_joint(d0.qpos[qa], offset)))
+        slow = slow._replace(origin=robot.pos(d.qpos[qa]))
+        c0 = PhysicsCarry(d, limit_force_init(dtype), jnp.zeros(3, dtype), stats_init(dtype))
+        reason = jnp.where(ok0, OK, DIVERGED).astype(jnp.int32)
+        return SlowCarry(c0, jnp.zeros((), dtype), slow, ~ok0, reason)
 
     def physics(c: PhysicsCarry, qs, qds, n) -> PhysicsCarry:
         d = c.data
@@ -207,46 +225,103 @@ def _run_one(
         fn = jnp.linalg.norm(c.force)
         return IKCarry(c, travel), IKRecord(x1, fn, fn > thr, q1)
 
-    def slow_step(carry: SlowCarry, j: jax.Array) -> tuple[SlowCarry, tuple[SlowRecord, IKRecord]]:
+    def step(
+        carry: SlowCarry, j: jax.Array, plan: PathPlan | None
+    ) -> tuple[SlowCarry, tuple[SlowRecord, IKRecord]]:
         c = carry.physics
         d = c.data
         _, cn, _ = tip_contact_mjx(scene, m, d)
         tip0 = robot.pos(d.qpos[qa])
-        slow2, sensed = slow_tick(carry.slow, cfg, tip0, c.force, cn, scene.tip_radius)
+        slow2, sensed = slow_tick(carry.slow, cfg, tip0, c.force, cn, scene.tip_radius, plan)
         ks = j * SLOW_EVERY + jnp.arange(SLOW_EVERY)
         ik0 = IKCarry(c, carry.travel)
         ik, rec = jax.lax.scan(lambda cc, k: ik_tick(cc, k, slow2), ik0, ks)
-        d2 = ik.physics.data
-        finite = jnp.all(jnp.isfinite(d2.qpos)) & jnp.all(jnp.isfinite(d2.qvel))
-        finite = finite & jnp.isfinite(ik.physics.limit_force.integral)
-        bad = carry.diverged | ~finite
-        # a diverged run keeps its last finite state (and records it)
+        reason = bounds_reason(ik.physics, cfg)
+        bad = carry.diverged | (reason != OK)
+        reason = jnp.where(carry.diverged, carry.reason, reason)
+        # a diverged run keeps its last good state (and records it)
         new = (ik.physics, ik.travel, slow2)
         old = (c, carry.travel, carry.slow)
         kept = jax.tree.map(lambda a, b: jnp.where(bad, b, a), new, old)
         rec = IKRecord(
             tip=jnp.where(bad, tip0, rec.tip),
-            force=jnp.where(bad, 0.0, rec.force),
-            in_contact=rec.in_contact & ~bad,
+            force=jnp.where(bad, jnp.linalg.norm(c.force), rec.force),
+            in_contact=jnp.where(bad, jnp.linalg.norm(c.force) > thr, rec.in_contact),
             q=jnp.where(bad, d.qpos[qa], rec.q),
         )
+        ks_ = kept[2]  # the GP update of a tick that went bad is dropped too
         out = SlowRecord(
-            d.time, carry.travel, slow2.gp.n, sensed, slow2.query, slow2.query + slow2.direction
+            d.time, carry.travel, ks_.gp.n, sensed & ~bad, ks_.query, ks_.query + ks_.direction
         )
-        return SlowCarry(*kept, bad), (out, rec)
+        return SlowCarry(*kept, bad, reason), (out, rec)
 
-    c0 = PhysicsCarry(d, limit_force_init(dtype), jnp.zeros(3, dtype), stats_init(dtype))
-    carry0 = SlowCarry(c0, jnp.zeros((), dtype), slow, jnp.asarray(False))
-    last, (outs, recs) = jax.lax.scan(slow_step, carry0, jnp.arange(n_slow))
-    return _finish(last, outs, recs)
+    return _Loop(init, step)
 
 
-def _finish(last: SlowCarry, outs: SlowRecord, recs: IKRecord) -> RolloutResult:
-    """The result from the final carry and the (n_slow,) / (n_slow, SLOW_EVERY) records."""
+def bounds_reason(c: PhysicsCarry, cfg: RolloutConfig) -> jax.Array:
+    """() int32 status after a 5 Hz tick's physics: OK, or why the state left physical bounds
+    (non-finite state, penetration beyond ``max_penetration``, filtered force beyond
+    ``force_bound * f_max``; checked in that order)."""
+    d = c.data
+    finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+    finite = finite & jnp.isfinite(c.limit_force.integral) & jnp.all(jnp.isfinite(c.force))
+    pen = c.stats.pen > cfg.max_penetration
+    force = c.stats.f_peak > cfg.force_bound * cfg.controller.f_max
+    r = jnp.where(force, DIVERGED_FORCE, OK)
+    r = jnp.where(pen, DIVERGED_PENETRATION, r)
+    return jnp.where(finite, r, DIVERGED).astype(jnp.int32)
+
+
+def _run_one(
+    m: mjx.Model,
+    d0: mjx.Data,
+    cfg: RolloutConfig,
+    key: jax.Array,
+    *,
+    scene: Scene,
+    n_slow: int,
+    capacity: int,
+) -> RolloutResult:
+    cfg = cfg.as_arrays(d0.qpos.dtype)
+    loop = _loop(m, cfg, scene, capacity)
+    carry0 = loop.init(d0, key)
+    step = lambda c, j: loop.step(c, j, None)
+    last, (outs, recs) = jax.lax.scan(step, carry0, jnp.arange(n_slow))
+    return finish(last, outs, recs, cfg, float(scene.mj_model.opt.timestep))
+
+
+def _init_one(m, d0, cfg, key, *, scene: Scene, capacity: int) -> SlowCarry:
+    cfg = cfg.as_arrays(d0.qpos.dtype)
+    return _loop(m, cfg, scene, capacity).init(d0, key)
+
+
+def _segment(
+    m, carry: SlowCarry, cfg, plan: PathPlan, j0, *, scene: Scene, capacity: int, n_ticks: int
+):
+    cfg = cfg.as_arrays(carry.travel.dtype)
+    loop = _loop(m, cfg, scene, capacity)
+    js = j0 + jnp.arange(n_ticks)
+    return jax.lax.scan(lambda c, j: loop.step(c, j, plan), carry, js)
+
+
+def finish(
+    last: SlowCarry, outs: SlowRecord, recs: IKRecord, cfg: RolloutConfig, timestep: float
+) -> RolloutResult:
+    """The result from the final carry and the (n_slow,) / (n_slow, SLOW_EVERY) records (the
+    status by :func:`~jaxgpis.sim.physics.result.final_status`)."""
     st, slow = last.physics.stats, last.slow
     recs = IKRecord(*(a.reshape(-1, *a.shape[2:]) for a in recs))
-    bad = last.diverged
-    status = jnp.where(bad, DIVERGED, jnp.where(slow.contacted, OK, NO_CONTACT)).astype(jnp.int32)
+    w = cfg.stall_ticks(timestep)
+    status = final_status(
+        last.reason,
+        slow.contacted,
+        outs.travel,
+        last.travel,
+        outs.sensed,
+        cfg.alpha,
+        cfg.stall_fraction,
+        w,
+    )
     nan = jnp.full(outs.t.shape, jnp.nan, outs.t.dtype)
     return RolloutResult(
         status=status,
@@ -296,23 +371,77 @@ def _compiled(scene: Scene, n_slow: int, capacity: int, batched: bool) -> Any:
     return jax.jit(f, compiler_options=compiler_options(scene, batched))
 
 
-def _prepare(scene: Scene, config: RolloutConfig) -> tuple[mjx.Data, int, int, Any]:
+@functools.lru_cache(maxsize=32)
+def _compiled_segment(scene: Scene, capacity: int, n_ticks: int) -> tuple[Any, Any]:
+    init = functools.partial(_init_one, scene=scene, capacity=capacity)
+    seg = functools.partial(_segment, scene=scene, capacity=capacity, n_ticks=n_ticks)
+    opts = compiler_options(scene)
+    return jax.jit(init, compiler_options=opts), jax.jit(seg, compiler_options=opts)
+
+
+def _prepare(
+    scene: Scene, config: RolloutConfig, ticks_multiple: int = 1
+) -> tuple[mjx.Data, int, int, Any, RolloutConfig]:
     check_scene(scene)
+    config = config.resolved(scene)
     h = float(scene.mj_model.opt.timestep)
     n_slow, cap = config.n_slow(h), config.gp_capacity(h)
+    n_slow = -(-n_slow // ticks_multiple) * ticks_multiple
     dtype = jnp.result_type(float)
     d0 = scene.make_mjx_data()
-    return d0, n_slow, cap, dtype
+    return d0, n_slow, cap, dtype, config
 
 
 def rollout_fn(scene: Scene, config: RolloutConfig, batched: bool = False) -> tuple[Any, mjx.Data]:
-    """(jitted f, args builder): ``f(scene.mjx_model, d0, cfg, key)`` for timing/compilation."""
-    d0, n_slow, cap, _ = _prepare(scene, config)
+    """(jitted f, args builder): ``f(scene.mjx_model, d0, cfg, key)`` for timing/compilation.
+    ``config`` must have a concrete ``duration`` (see ``RolloutConfig.resolved``) or is resolved
+    for ``scene`` here; ``f`` checks nothing (a poisoned config runs, and is flagged)."""
+    d0, n_slow, cap, _, _ = _prepare(scene, config)
     return _compiled(scene, n_slow, cap, batched), d0
 
 
+def _policy_rollout(
+    scene: Scene,
+    config: RolloutConfig,
+    key: jax.Array,
+    policy: Any,
+    segment_ticks: int,
+    max_waypoints: int,
+    bounds_margin: float,
+) -> tuple[RolloutResult, PlanDriver]:
+    d0, n_slow, cap, dtype, config = _prepare(scene, config, segment_ticks)
+    cfg = config.as_arrays(dtype)
+    init, seg = _compiled_segment(scene, cap, segment_ticks)
+    m = scene.mjx_model
+    carry = init(m, d0, cfg, key)
+    driver = PlanDriver(policy, scene.shape.bounds(bounds_margin), max_waypoints, dtype)
+    plan = inactive_plan(max_waypoints, dtype)
+    outs, recs = [], []
+    for s in range(n_slow // segment_ticks):
+        carry, (out, rec) = seg(m, carry, cfg, plan, jnp.asarray(s * segment_ticks, jnp.int32))
+        outs.append(out), recs.append(rec)
+        if bool(carry.diverged):
+            continue
+        new = driver.update(carry.slow, carry.travel)
+        if new is not None:
+            plan = new
+            carry = carry._replace(slow=carry.slow._replace(wp_index=jnp.zeros((), jnp.int32)))
+    cat = lambda xs: jax.tree.map(lambda *a: jnp.concatenate(a), *xs)
+    h = float(scene.mj_model.opt.timestep)
+    return finish(carry, cat(outs), cat(recs), cfg, h), driver
+
+
 def rollout(
-    scene: Scene, config: RolloutConfig, key: jax.Array, *, metrics: bool = False, **metric_kw: Any
+    scene: Scene,
+    config: RolloutConfig,
+    key: jax.Array,
+    *,
+    policy: Any = None,
+    segment_ticks: int = 5,
+    max_waypoints: int = 128,
+    bounds_margin: float = 0.05,
+    metrics: bool = False,
+    **metric_kw: Any,
 ) -> RolloutResult:
     """One exploration run in MJX (jitted; compiled once per scene and static config fields).
 
@@ -320,15 +449,28 @@ def rollout(
         scene: a probe or arm :class:`~jaxgpis.sim.physics.scene.Scene`.
         config: :class:`RolloutConfig` (scalar leaves).
         key: ``jax.random`` key (start jitter, first tangent direction).
+        policy: None: the greedy strategy (eq. 28), the whole run one jitted scan. Else a
+            host-side policy of :mod:`jaxgpis.strategies.policies` (``GlobalPolicy``,
+            ``GreedyGlobal``, ...): the run is jitted segments of ``segment_ticks`` 5 Hz ticks
+            with re-planning in between (:mod:`~jaxgpis.sim.physics.planning`); the duration is
+            rounded up to whole segments.
+        segment_ticks: 5 Hz ticks per segment (policy runs).
+        max_waypoints: waypoints of a PATH plan inside a segment (longer paths are subsampled).
+        bounds_margin: margin [m] of the policy's workspace box around ``scene.shape``.
         metrics: compute ``uncertainty``/``hausdorff`` at checkpoints (host-side, slow).
         **metric_kw: passed to :func:`~jaxgpis.sim.physics.result.add_metrics`.
 
     Returns:
         :class:`RolloutResult` (numpy-convertible arrays).
     """
-    d0, n_slow, cap, dtype = _prepare(scene, config)
-    cfg = config.as_arrays(dtype)
-    res = _compiled(scene, n_slow, cap, False)(scene.mjx_model, d0, cfg, key)
+    if policy is not None:
+        res, _ = _policy_rollout(
+            scene, config, key, policy, segment_ticks, max_waypoints, bounds_margin
+        )
+    else:
+        d0, n_slow, cap, dtype, config = _prepare(scene, config)
+        cfg = config.as_arrays(dtype)
+        res = _compiled(scene, n_slow, cap, False)(scene.mjx_model, d0, cfg, key)
     return add_metrics(scene, config, res, **metric_kw) if metrics else res
 
 
@@ -342,7 +484,7 @@ def batch_rollout(
 ) -> RolloutResult:
     """Many runs at once (``vmap``); ``configs`` from
     :func:`~jaxgpis.sim.physics.config.stack_configs`, ``keys`` (B,)."""
-    d0, n_slow, cap, dtype = _prepare(scene, configs)
+    d0, n_slow, cap, dtype, configs = _prepare(scene, configs)
     cfg = jax.tree.map(
         lambda a: jnp.asarray(a, jnp.int32 if a.dtype.kind == "i" else dtype), configs
     )

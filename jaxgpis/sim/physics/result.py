@@ -6,9 +6,10 @@ Both loops (:mod:`~jaxgpis.sim.physics.mjx_loop`, :mod:`~jaxgpis.sim.physics.c_l
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxgpis import gpis
@@ -18,10 +19,66 @@ if TYPE_CHECKING:  # pragma: no cover
     from jaxgpis.sim.physics.config import RolloutConfig
     from jaxgpis.sim.physics.scene import Scene
 
-__all__ = ["DIVERGED", "NO_CONTACT", "OK", "STATUS_NAMES", "RolloutResult", "add_metrics"]
+__all__ = [
+    "DIVERGED",
+    "DIVERGED_FORCE",
+    "DIVERGED_PENETRATION",
+    "DIVERGED_STATUSES",
+    "NO_CONTACT",
+    "OK",
+    "STALLED",
+    "STATUS_NAMES",
+    "RolloutResult",
+    "add_metrics",
+    "final_status",
+]
 
-OK, DIVERGED, NO_CONTACT = 0, 1, 2
-STATUS_NAMES = ("ok", "diverged", "no_contact")
+#: Status codes. ``diverged`` (the state became non-finite), ``diverged_penetration`` (the tip
+#: went deeper than ``max_penetration``) and ``diverged_force`` (the filtered force exceeded
+#: ``force_bound * f_max``): the run is frozen at its last good 5 Hz tick. ``stalled``: the run
+#: touched but the tip travelled less than ``stall_fraction`` of ``alpha`` per 5 Hz tick over
+#: the last ``stall_window`` seconds. ``no_contact``: nothing was ever touched.
+OK, DIVERGED, NO_CONTACT, STALLED, DIVERGED_PENETRATION, DIVERGED_FORCE = 0, 1, 2, 3, 4, 5
+STATUS_NAMES = ("ok", "diverged", "no_contact", "stalled", "diverged_penetration", "diverged_force")
+DIVERGED_STATUSES = (DIVERGED, DIVERGED_PENETRATION, DIVERGED_FORCE)
+
+
+def final_status(
+    reason: Any,
+    contacted: Any,
+    travel: Any,
+    travel_end: Any,
+    sensed: Any,
+    alpha: Any,
+    stall_fraction: Any,
+    window: int,
+) -> Any:
+    """The status of a run from its end state (jnp or numpy inputs; jittable).
+
+    Args:
+        reason: () int, the freeze reason (OK or one of :data:`DIVERGED_STATUSES`).
+        contacted: () bool, a contact was recorded.
+        travel: (T5,) travel at the start of each 5 Hz tick; travel_end: () at the end.
+        sensed: (T5,) bool, contact sensed at each tick.
+        alpha: () greedy step length; stall_fraction: ().
+        window: stall window in 5 Hz ticks (static).
+
+    Returns:
+        () int32: ``reason`` if it is a divergence, else ``no_contact`` without contact, else
+        ``stalled`` if the travel over the last ``window`` ticks is below ``stall_fraction *
+        alpha * window`` and the first sensed contact came at least ``window`` ticks before the
+        end, else ``ok``.
+    """
+    xp = np if isinstance(travel, np.ndarray) else jnp
+    T = travel.shape[0]
+    w = min(max(int(window), 1), T)
+    first = xp.argmax(sensed)  # first sensed tick (0 if none; contacted covers that case)
+    judged = xp.any(sensed) & (first <= T - w)
+    moved = travel_end - travel[T - w]
+    stalled = judged & (moved < stall_fraction * alpha * w)
+    status = xp.where(stalled, STALLED, OK)
+    status = xp.where(contacted, status, NO_CONTACT)
+    return xp.where(reason != OK, reason, status).astype(xp.int32)
 
 
 class RolloutResult(NamedTuple):
@@ -32,7 +89,8 @@ class RolloutResult(NamedTuple):
     MuJoCo loop or after ``jax.tree.map(np.asarray, res)``.
 
     Attributes:
-        status: () int: 0 ok, 1 diverged, 2 no_contact (:data:`STATUS_NAMES`).
+        status: () int: 0 ok, 1 diverged (non-finite), 2 no_contact, 3 stalled,
+            4 diverged_penetration, 5 diverged_force (:data:`STATUS_NAMES`).
         t: (T5,) time of each 5 Hz tick [s].
         travel: (T5,) tip path length since the first recorded contact [m].
         n_points: (T5,) data points in the GPIS.
@@ -76,7 +134,7 @@ class RolloutResult(NamedTuple):
     gp: GPISState
 
     def status_name(self) -> str | list[str]:
-        """``"ok"``, ``"diverged"`` or ``"no_contact"`` (a list for a batched result)."""
+        """The :data:`STATUS_NAMES` entry (a list for a batched result)."""
         s = np.asarray(self.status)
         return STATUS_NAMES[int(s)] if s.ndim == 0 else [STATUS_NAMES[int(v)] for v in s]
 
@@ -110,7 +168,7 @@ def add_metrics(
     Returns:
         ``res`` with ``uncertainty`` (eq. 8, the surface average of the variance) and
         ``hausdorff`` [m] filled at the checkpoints (NaN elsewhere, and everywhere unless the
-        run is ``ok``).
+        run is ``ok`` or ``stalled``).
     """
     from jaxgpis import metrics, surface
 
@@ -119,7 +177,7 @@ def add_metrics(
     U = np.full(n.shape, np.nan)
     H = np.full(n.shape, np.nan)
     first = np.flatnonzero(np.asarray(res.sensed))
-    if int(res.status) == OK and len(first):
+    if int(res.status) in (OK, STALLED) and len(first):
         ticks = np.unique(np.linspace(first[0], len(n) - 1, n_checkpoints).round().astype(int))
         gp_p = res.gp.params
         params = gpis.GPISParams(
