@@ -71,7 +71,7 @@ def _c_breakdown(scene, cfg, n_steps: int) -> dict[str, float]:
     step_s = time.perf_counter() - t0
     dtype = jnp.result_type(float)
     h = float(m.opt.timestep)
-    c = dataclasses.replace(cfg.as_arrays(dtype), duration=0.0, capacity=None)
+    c = dataclasses.replace(cfg.as_arrays(dtype), duration=1.0, capacity=None)
     robot = robot_of(scene)
     ctl = jitted_controller(robot, cfg.gp_capacity(h))
     init_j, slow_j, ik_j, pd_j = ctl.init, ctl.slow, ctl.ik, ctl.pd

@@ -12,11 +12,14 @@ Scenes (C MuJoCo and MJX models built in code from a ground-truth shape):
 Closed-loop exploration (paper sec. V, VII):
 
 * :mod:`~jaxgpis.sim.physics.arm`: the arm's kinematics and IK for the sliding controller.
-* :mod:`~jaxgpis.sim.physics.config`: :class:`RolloutConfig`, rates, probe/arm defaults.
+* :mod:`~jaxgpis.sim.physics.config`: :class:`RolloutConfig`, rates, probe/arm defaults;
+  :mod:`~jaxgpis.sim.physics.config_checks`: its range checks and the scene's approach time.
 * :mod:`~jaxgpis.sim.physics.core`: the pure controller/sensing/GP pieces both loops share.
 * :mod:`~jaxgpis.sim.physics.result`: :class:`RolloutResult`, status codes, ``add_metrics``.
 * :mod:`~jaxgpis.sim.physics.mjx_loop`: ``rollout`` / ``batch_rollout`` in MJX (nested scans).
 * :mod:`~jaxgpis.sim.physics.c_loop`: ``rollout_c``, the same loop on C MuJoCo.
+* :mod:`~jaxgpis.sim.physics.planning`: host-side policies (global strategy, ...) between
+  jitted segments of either loop (``rollout(..., policy=...)``).
 
 The main names are importable from here (lazily, so importing a submodule stays cheap).
 """
@@ -34,8 +37,16 @@ _NAMES = {
         "tip_contact_mjx",
         "tip_position",
     ),
-    "config": ("RolloutConfig", "arm_config", "probe_controller_params", "stack_configs"),
-    "result": ("STATUS_NAMES", "RolloutResult", "add_metrics"),
+    "config": (
+        "RolloutConfig",
+        "approach_time",
+        "arm_config",
+        "probe_controller_params",
+        "stack_configs",
+        "validate_config",
+    ),
+    "result": ("STATUS_NAMES", "RolloutResult", "add_metrics", "final_status"),
+    "planning": ("PlanDriver",),
     "mjx_loop": (
         "ARM_CPU_COMPILER_OPTIONS",
         "batch_rollout",
