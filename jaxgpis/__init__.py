@@ -6,11 +6,12 @@ used names are re-exported here::
     import jaxgpis as gp
     state = gp.fit(gp.GPISParams(), X, y)          # or gp.init(params, capacity) + gp.add
     mu, var = gp.predict(state, Xq)
+    state = gp.set_prior(state, gp.priors.fit_prior(X[y == 0]))  # superquadric prior mean
     mesh = gp.extract_mesh(state, bounds, 64)
     U = gp.uncertainty_measure(state, mesh)        # eq. 8
 """
 
-from jaxgpis import kernels, sharding
+from jaxgpis import kernels, priors, sharding
 from jaxgpis.gpis import (
     GPISError,
     GPISParams,
@@ -35,6 +36,7 @@ from jaxgpis.gpis import (
     predict,
     remove,
     resize,
+    set_prior,
     valid_data,
     variance,
     variance_grad,
@@ -86,8 +88,10 @@ __all__ = [
     "mean_with_weights",
     "normal",
     "predict",
+    "priors",
     "remove",
     "resize",
+    "set_prior",
     "sharding",
     "surface_average",
     "uncertainty_measure",

@@ -6,7 +6,8 @@ learns them by maximising the GP log marginal likelihood (LML) of the data,
     ``log p(y | X) = -1/2 (y - m)^T G^{-1} (y - m) - 1/2 log|G| - n/2 log(2 pi)``,
     ``G = K + sigma_n^2 I``,
 
-over ``(log l, log sigma_n)`` and optionally the prior mean ``m``, with ``optax.lbfgs`` or
+over ``(log l, log sigma_n)`` and optionally the constant prior mean ``m`` (a state with a prior
+mean function, ``state.prior``, uses the residual ``y - m_rows`` instead), with ``optax.lbfgs`` or
 ``optax.adam``; the whole optimisation is one ``lax.while_loop`` under ``jit``. Everything works
 on the fixed-capacity buffers of a :class:`jaxgpis.GPISState` through a validity mask, so a refit
 inside a jitted exploration loop does not recompile as data arrive (the cost is that of the
@@ -67,10 +68,11 @@ from jaxgpis.gpis import (
     Status,
     factorize,
     gram,
-    prior_values,
+    prior_rows,
     valid_mask,
 )
 from jaxgpis.numerics import float_dtype, is_concrete
+from jaxgpis.priors import PriorParams
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -152,6 +154,7 @@ def log_marginal_likelihood(
     y: jax.Array,
     mask: jax.Array | None = None,
     coef: jax.Array | None = None,
+    prior: PriorParams | None = None,
 ) -> jax.Array:
     """GP log marginal likelihood of ``y`` at ``X``; differentiable in the params' leaves.
 
@@ -167,6 +170,9 @@ def log_marginal_likelihood(
         mask: optional ``(N,)`` bool, True for the rows that count.
         coef: optional ``(N, d + 1)`` functional coefficients of gradient observations (see
             :class:`jaxgpis.GPISState`); None for values only.
+        prior: optional prior mean function (:class:`jaxgpis.priors.PriorParams`): the LML of
+            the residual ``y - m_rows`` (:func:`jaxgpis.gpis.prior_rows`); None is the constant
+            ``params.prior_mean``.
 
     Returns:
         Scalar LML in the dtype of ``X``; NaN if ``G`` is not numerically positive definite.
@@ -174,7 +180,7 @@ def log_marginal_likelihood(
     X = _float(X)
     y = jnp.asarray(y, X.dtype)
     G = gram(params, X, coef, mask)
-    r = y - prior_values(params, coef, X.shape[0], X.dtype)
+    r = y - prior_rows(params, prior, X, coef)
     if mask is None:
         n = jnp.asarray(X.shape[0], X.dtype)
     else:
@@ -199,7 +205,9 @@ def state_log_marginal_likelihood(state: GPISState, params: GPISParams | None = 
         Scalar LML.
     """
     if params is not None:
-        return log_marginal_likelihood(params, state.X, state.y, valid_mask(state), state.coef)
+        return log_marginal_likelihood(
+            params, state.X, state.y, valid_mask(state), state.coef, state.prior
+        )
     valid = valid_mask(state)
     logdiag = jnp.where(valid, jnp.log(jnp.where(valid, jnp.diagonal(state.Lt), 1.0)), 0.0)
     n = state.n.astype(state.dtype)
@@ -333,12 +341,13 @@ def _run_lbfgs(obj, u0, static: _Static, dy: _Dynamic):
     return u, it, f, f0, g, reason
 
 
-def _fit_impl(X, y, mask, init: GPISParams, dy: _Dynamic, static: _Static, coef=None):
+def _fit_impl(X, y, mask, init: GPISParams, dy: _Dynamic, static: _Static, coef=None, prior=None):
     dtype = X.dtype
     n = jnp.maximum(jnp.sum(mask), 1).astype(dtype)
 
     def obj(u):
-        return -log_marginal_likelihood(_unpack(u, init, static, dy), X, y, mask, coef) / n
+        p = _unpack(u, init, static, dy)
+        return -log_marginal_likelihood(p, X, y, mask, coef, prior) / n
 
     u0 = _pack(init, static, dy)
     run = _run_lbfgs if static.optimizer == "lbfgs" else _run_adam
@@ -434,9 +443,15 @@ def fit_hyperparameters(
         raise ValueError(
             f"fit_hyperparameters: optimizer must be 'lbfgs' or 'adam', got {optimizer!r}"
         )
+    prior = None
     if isinstance(data, GPISState):
-        X, y, mask, coef = data.X, data.y, valid_mask(data), data.coef
+        X, y, mask, coef, prior = data.X, data.y, valid_mask(data), data.coef, data.prior
         init = data.params if init is None else init
+        if learn_prior_mean and prior is not None:
+            raise ValueError(
+                "fit_hyperparameters: learn_prior_mean learns the constant params.prior_mean, "
+                "which a state with a prior mean function (state.prior) does not use"
+            )
     else:
         if not isinstance(data, tuple | list) or len(data) not in (2, 3):
             raise ValueError(
@@ -468,7 +483,7 @@ def fit_hyperparameters(
         tol=jnp.asarray(tol, dtype),
         learning_rate=jnp.asarray(learning_rate, dtype),
     )
-    return _fit_jit(X, y, mask, init.cast(dtype), dy, static=static, coef=coef)
+    return _fit_jit(X, y, mask, init.cast(dtype), dy, static=static, coef=coef, prior=prior)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -476,7 +491,7 @@ def fit_hyperparameters(
 
 
 def _refit_impl(state: GPISState, params: GPISParams) -> GPISState:
-    f = factorize(params, state.X, state.y, state.coef, valid_mask(state))
+    f = factorize(params, state.X, state.y, state.coef, valid_mask(state), state.prior)
     return state._replace(
         Lt=jnp.where(f.ok, f.Lt, state.Lt),
         w=jnp.where(f.ok, f.w, state.w),

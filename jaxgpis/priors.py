@@ -51,6 +51,7 @@ __all__ = [
     "fit_prior",
     "prior_mean",
     "prior_mean_batch",
+    "prior_mean_rows",
     "radial_distance",
     "rotation_from_vector",
     "shape_function",
@@ -141,6 +142,32 @@ def prior_mean(params: PriorParams, x: ArrayLike) -> Array:
 def prior_mean_batch(params: PriorParams, X: ArrayLike) -> Array:
     """:func:`prior_mean` at many points. ``(n, 3) -> (n,)``."""
     return jax.vmap(prior_mean, (None, 0))(params, jnp.asarray(X))
+
+
+def prior_mean_rows(params: PriorParams, X: ArrayLike, coef: ArrayLike | None = None) -> Array:
+    """Prior means of GP observation rows: ``m(x_i)``, or ``a_i m(x_i) + v_i . grad m(x_i)``.
+
+    The prior of a row observing the linear functional ``a f(x) + v . grad f(x)`` (a GPIS
+    state's ``coef``) is that functional of ``m``; the directional derivative is one ``jvp``.
+
+    Args:
+        params: the prior.
+        X: ``(n, 3)`` points.
+        coef: optional ``(n, 4)`` rows ``(a, v)``; None for values (``(1, 0, 0, 0)``).
+
+    Returns:
+        ``(n,)`` prior means of the rows.
+    """
+    X = jnp.asarray(X)
+    if coef is None:
+        return prior_mean_batch(params, X)
+    coef = jnp.asarray(coef, X.dtype)
+
+    def row(x, c):
+        m, dm = jax.jvp(lambda z: prior_mean(params, z), (x,), (c[1:],))
+        return c[0] * m + dm
+
+    return jax.vmap(row)(X, coef)
 
 
 def rotation_from_vector(w: Array) -> Array:

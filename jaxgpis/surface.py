@@ -22,12 +22,14 @@ from jaxgpis.gpis import (
     GPISState,
     kappa_matrix,
     predict,
+    prior_rows,
     resize,
     valid_mask,
     weights,
 )
 from jaxgpis.kernels import pairwise_sqdist
 from jaxgpis.numerics import chunked_map
+from jaxgpis.priors import prior_mean
 
 # Query points per compiled evaluation. Measured for the mean on a 128^3 grid at n = 1000
 # (float64, 2 cores): 1.4 s with chunks of ~1k points, 3.6-4 s with 4k-64k (out of cache).
@@ -69,7 +71,10 @@ def _empty_mesh(dtype) -> SurfaceMesh:
 
 @jax.jit
 def _mean_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
-    return state.params.prior_mean + b @ kappa_matrix(state, X)
+    if state.prior is None:
+        return state.params.prior_mean + b @ kappa_matrix(state, X)
+    # the prior mean function m(x) plus the GP of the residual
+    return prior_rows(state.params, state.prior, X) + b @ kappa_matrix(state, X)
 
 
 @jax.jit
@@ -85,6 +90,8 @@ def _normal_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
         )
         c = jnp.where(valid_mask(state)[:, None], b[:, None] * dk, 0.0)
         g = 2.0 * (X * jnp.sum(c, axis=0)[:, None] - c.T @ state.X)
+        if state.prior is not None:
+            g = g + jax.vmap(jax.grad(prior_mean, argnums=1), (None, 0))(state.prior, X)
     else:
         # each mean depends on its own point only: the gradient of the sum is the batch of grads
         g = jax.grad(lambda P: jnp.sum(_mean_chunk(state, b, P)))(X)

@@ -10,7 +10,10 @@ Unused slots hold an identity block, so full-capacity solves are exact for the v
 zeros in the padding.
 
 Instead of the weights ``b = G^{-1}(y - m)`` the state keeps ``w = L^{-1}(y - m)``, which extends in
-O(n) when a row is appended, so :func:`add` costs one triangular solve.
+O(n) when a row is appended, so :func:`add` costs one triangular solve. The prior mean ``m`` is the
+paper's constant ``params.prior_mean`` or, with ``state.prior`` set (:func:`set_prior`,
+``fit(..., prior=...)``, ``init(..., prior=...)``), a :class:`jaxgpis.priors.PriorParams`
+function ``m(x)``; the GP then models the residual ``y - m(X)``.
 
 Every function is pure and works under ``jit`` and ``vmap``. Called eagerly (outside any
 transformation) the updates validate their input and raise :class:`GPISError`; inside ``jit`` they
@@ -20,7 +23,7 @@ never raise: a rejected update returns the state unchanged except for ``status``
 Modules: :mod:`~jaxgpis.gpis.types` (status, errors, parameters, state),
 :mod:`~jaxgpis.gpis.validate` (eager checks, status selection), :mod:`~jaxgpis.gpis.factor`
 (construction, the batch factorisation, buffers), :mod:`~jaxgpis.gpis.update` (add, add_many,
-remove), :mod:`~jaxgpis.gpis.observations` (gradient and normal rows) and
+remove, set_prior), :mod:`~jaxgpis.gpis.observations` (gradient and normal rows) and
 :mod:`~jaxgpis.gpis.predict` (mean, variance, gradients, normals).
 """
 
@@ -34,8 +37,10 @@ from jaxgpis.gpis.factor import (
     gram,
     init,
     noise_variance,
+    prior_rows,
     prior_values,
     resize,
+    select_prior,
     valid_data,
     valid_mask,
     value_coef,
@@ -58,11 +63,12 @@ from jaxgpis.gpis.predict import (
     mean_with_weights,
     normal,
     predict,
+    prior_at,
     variance,
     variance_grad,
 )
 from jaxgpis.gpis.types import STATUS_MESSAGES, GPISError, GPISParams, GPISState, Status
-from jaxgpis.gpis.update import add, add_many, append_block, remove
+from jaxgpis.gpis.update import add, add_many, append_block, remove, set_prior
 from jaxgpis.gpis.validate import first_failure, pivot_rtol
 from jaxgpis.kernels import Kernel, functional_covariance, get_kernel, kernel_vector
 
@@ -103,9 +109,13 @@ __all__ = [
     "normal",
     "pivot_rtol",
     "predict",
+    "prior_at",
+    "prior_rows",
     "prior_values",
     "remove",
     "resize",
+    "select_prior",
+    "set_prior",
     "tangent_basis",
     "valid_data",
     "valid_mask",

@@ -5,10 +5,15 @@ Construction (:func:`init`, :func:`fit`), the one batch factorisation shared by 
 :func:`resize`) and the small pieces every other module of the core uses: the validity mask,
 the Gram matrix with its noise and prior terms, triangular solves with the stored factor and the
 weights ``b = G^{-1}(y - m)``.
+
+The prior mean ``m`` is the constant ``params.prior_mean`` (the paper's) or, with a
+:class:`jaxgpis.priors.PriorParams` in ``state.prior``, a function ``m(x)``; :func:`prior_rows`
+gives the prior of every observation row for both.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -18,9 +23,17 @@ import numpy as np
 from jax.scipy.linalg import solve_triangular
 
 from jaxgpis.gpis.types import GPISError, GPISParams, GPISState, Status
-from jaxgpis.gpis.validate import check_points, first_failure, pivot_rtol, raise_for
+from jaxgpis.gpis.validate import (
+    check_points,
+    check_prior,
+    first_failure,
+    pivot_rtol,
+    prior_is_finite,
+    raise_for,
+)
 from jaxgpis.kernels import functional_covariance
 from jaxgpis.numerics import float_dtype, is_concrete
+from jaxgpis.priors import PriorParams, constant_prior, prior_mean_rows
 
 __all__ = [
     "Factorization",
@@ -32,8 +45,10 @@ __all__ = [
     "gram",
     "init",
     "noise_variance",
+    "prior_rows",
     "prior_values",
     "resize",
+    "select_prior",
     "valid_data",
     "valid_mask",
     "value_coef",
@@ -80,6 +95,24 @@ def prior_values(params: GPISParams, coef: jax.Array | None, n: int, dtype) -> j
     return coef[:, 0] * params.prior_mean
 
 
+def prior_rows(
+    params: GPISParams,
+    prior: PriorParams | None,
+    X: jax.Array,
+    coef: jax.Array | None = None,
+) -> jax.Array:
+    """``(n,)`` prior means ``m_rows`` of observation rows at ``(n, d)`` inputs ``X``.
+
+    With ``prior=None`` this is :func:`prior_values` (the constant ``params.prior_mean``);
+    with a :class:`~jaxgpis.priors.PriorParams` it is ``m(x_i)`` for values and
+    ``a_i m(x_i) + v_i . grad m(x_i)`` for rows observing ``a f(x) + v . grad f(x)``
+    (:func:`jaxgpis.priors.prior_mean_rows`). The GP models the residual ``y - m_rows``.
+    """
+    if prior is None:
+        return prior_values(params, coef, X.shape[0], X.dtype)
+    return prior_mean_rows(prior, X, coef)
+
+
 def value_coef(k: int, dim: int, dtype) -> jax.Array:
     """``(k, dim + 1)`` functional coefficients of ``k`` value observations: rows ``(1, 0, ..)``."""
     return jnp.zeros((k, dim + 1), dtype).at[:, 0].set(1.0)
@@ -95,7 +128,7 @@ def forward_solve(state: GPISState, b: jax.Array) -> jax.Array:
 
 
 def weights(state: GPISState) -> jax.Array:
-    """The GP weights ``b = G^{-1}(y - m)`` of eq. 2 (zero in the padding), one back-solve.
+    """The GP weights ``b = G^{-1}(y - m_rows)`` of eq. 2 (zero in the padding), one back-solve.
 
     Compute once and pass to :func:`mean_with_weights` when evaluating many points in separate
     calls; under ``vmap`` of :func:`mean` over points it is computed once automatically.
@@ -109,9 +142,11 @@ class Factorization(NamedTuple):
     Attributes:
         Lt: ``(N, N)`` upper factor ``L^T`` of ``G``; the identity where masked, and entirely
             the identity when ``ok`` is False.
-        w: ``(N,)`` ``L^{-1} (y - m)``, zero where masked (the residual itself when not ``ok``).
+        w: ``(N,)`` ``L^{-1} (y - m_rows)``, zero where masked (the residual itself when not
+            ``ok``).
         ok: bool scalar, the factorisation succeeded.
-        status: int32 :class:`Status`: ``NONFINITE`` for NaN/inf data, ``BAD_PIVOT`` when ``G``
+        status: int32 :class:`Status`: ``NONFINITE`` for NaN/inf data, ``BAD_PRIOR`` for a
+            prior mean that is NaN/inf (its parameters or at the data), ``BAD_PIVOT`` when ``G``
             is not numerically positive definite (a pivot ``L_ii^2 <= 100 eps G_ii``).
     """
 
@@ -127,8 +162,9 @@ def factorize(
     y: jax.Array,
     coef: jax.Array | None = None,
     mask: jax.Array | None = None,
+    prior: PriorParams | None = None,
 ) -> Factorization:
-    """One Cholesky factorisation of ``G = K + noise`` and ``w = L^{-1}(y - m)`` (traceable).
+    """One Cholesky factorisation of ``G = K + noise`` and ``w = L^{-1}(y - m_rows)`` (traceable).
 
     The batch path of the core: :func:`fit` factorises its data with it, and
     :func:`jaxgpis.learn.refit` the valid rows of a buffer (``mask``) under new hyperparameters.
@@ -141,13 +177,15 @@ def factorize(
         y: ``(N,)`` targets.
         coef: optional ``(N, d + 1)`` functional coefficients (None: values only).
         mask: optional ``(N,)`` bool, True for the rows that count.
+        prior: optional prior mean function (None: the constant ``params.prior_mean``); it
+            enters only the residual ``y - m_rows`` (:func:`prior_rows`), not ``G``.
 
     Returns:
         A :class:`Factorization`; never raises (failure is reported in ``ok`` and ``status``).
     """
     N, dtype = X.shape[0], X.dtype
     G = gram(params, X, coef, mask)
-    r = y - prior_values(params, coef, N, dtype)
+    r = y - prior_rows(params, prior, X, coef)
     if mask is not None:
         r = jnp.where(mask, r, 0.0)
     L = jnp.linalg.cholesky(G)
@@ -157,10 +195,14 @@ def factorize(
     pivot_ok = jnp.isfinite(L).all() & jnp.all(
         jnp.diagonal(L) ** 2 > pivot_rtol(dtype) * jnp.diagonal(G)
     )
-    ok = finite & pivot_ok
+    checks = [(finite, Status.NONFINITE)]
+    if prior is not None:
+        checks.append((prior_is_finite(prior) & jnp.isfinite(r).all(), Status.BAD_PRIOR))
+    checks.append((pivot_ok, Status.BAD_PIVOT))
+    ok = functools.reduce(jnp.logical_and, [c for c, _ in checks])
     L = jnp.where(ok, L, jnp.eye(N, dtype=dtype))
     w = solve_triangular(L, r, lower=True)
-    status = first_failure((finite, Status.NONFINITE), (pivot_ok, Status.BAD_PIVOT))
+    status = first_failure(*checks)
     return Factorization(Lt=L.T, w=w, ok=ok, status=status)
 
 
@@ -169,7 +211,12 @@ def factorize(
 
 
 def init(
-    params: GPISParams, capacity: int, dim: int = 3, dtype=None, gradients: bool = False
+    params: GPISParams,
+    capacity: int,
+    dim: int = 3,
+    dtype=None,
+    gradients: bool = False,
+    prior: PriorParams | None = None,
 ) -> GPISState:
     """An empty GPIS with room for ``capacity`` observations.
 
@@ -181,14 +228,23 @@ def init(
         dtype: float dtype; default is JAX's default float (float32, or float64 with x64 enabled).
         gradients: allocate the ``coef`` buffer so the model can take gradient (normal)
             observations besides values (:func:`add_gradient`, :func:`add_normal`).
+        prior: optional prior mean function (:class:`jaxgpis.priors.PriorParams`, needs
+            ``dim = 3``); None is the constant ``params.prior_mean``. A state that will get a
+            prior later inside ``jit``/``lax.scan`` should start with one (e.g.
+            ``priors.constant_prior(1.0)``, exactly the constant) so its pytree structure
+            stays fixed.
 
     Returns:
         A state with ``n = 0`` (mean = prior mean everywhere, variance = ``k(x, x)``).
+
+    Raises:
+        GPISError: bad sizes, or (eagerly) a malformed or non-finite ``prior``.
     """
     if int(capacity) < 1 or int(dim) < 1:
         raise GPISError(f"init: capacity and dim must be >= 1, got {capacity}, {dim}")
     dtype = jnp.dtype(dtype) if dtype is not None else jnp.result_type(float)
     capacity = int(capacity)
+    prior = check_prior(prior, int(dim), dtype, "init")
     return GPISState(
         X=jnp.zeros((capacity, dim), dtype),
         y=jnp.zeros((capacity,), dtype),
@@ -199,6 +255,7 @@ def init(
         n_rejected=jnp.zeros((), jnp.int32),
         params=params.cast(dtype),
         coef=value_coef(capacity, dim, dtype) if gradients else None,
+        prior=prior,
     )
 
 
@@ -208,7 +265,14 @@ def default_capacity(n: int) -> int:
     return int(math.ceil(n * 1.25 / 128.0) * 128)
 
 
-def fit(params: GPISParams, X, y, capacity: int | None = None, coef=None) -> GPISState:
+def fit(
+    params: GPISParams,
+    X,
+    y,
+    capacity: int | None = None,
+    coef=None,
+    prior: PriorParams | None = None,
+) -> GPISState:
     """Build a GPIS from a batch of observations (one Cholesky factorisation).
 
     Args:
@@ -219,14 +283,18 @@ def fit(params: GPISParams, X, y, capacity: int | None = None, coef=None) -> GPI
         coef: optional ``(n, d + 1)`` functional coefficients (see :class:`GPISState`): row
             ``i`` observes ``coef[i, 0] f(X[i]) + coef[i, 1:] . grad f(X[i])``. Given, the
             state holds gradient observations (``state.coef``); None fits values only.
+        prior: optional prior mean function (:class:`jaxgpis.priors.PriorParams`, ``d = 3``):
+            the GP models ``y - m_rows`` (see :class:`GPISState`); None is the constant
+            ``params.prior_mean``, the paper's model.
 
     Returns:
         The state; its dtype follows ``X`` (float64 when x64 is enabled and X is float64).
 
     Raises:
         GPISError: (eager calls) empty or non-finite data, wrong shapes, capacity < n, or a
-            non-positive-definite ``G``. Inside ``jit`` a failure returns an empty state whose
-            ``status`` says why.
+            non-positive-definite ``G``, a malformed or non-finite ``prior``. Inside ``jit`` a
+            failure returns an empty state whose ``status`` says why (with a non-finite prior:
+            ``BAD_PRIOR``, and the constant prior ``params.prior_mean`` in its place).
     """
     X = check_points(X, None, "fit", batch=True)
     y = jnp.asarray(y)
@@ -245,21 +313,22 @@ def fit(params: GPISParams, X, y, capacity: int | None = None, coef=None) -> GPI
         coef = jnp.asarray(coef, dtype)
         if coef.shape != (n, dim + 1):
             raise GPISError(f"fit: coef must have shape ({n}, {dim + 1}), got {coef.shape}")
-    concrete = is_concrete(params, X, y, coef)
+    prior = check_prior(prior, dim, dtype, "fit")
+    concrete = is_concrete(params, X, y, coef, prior)
     if concrete and not (bool(jnp.isfinite(X).all()) and bool(jnp.isfinite(y).all())):
         raise GPISError("fit: the data contain NaN or inf", Status.NONFINITE)
     if concrete and coef is not None and not bool(jnp.isfinite(coef).all()):
         raise GPISError("fit: coef contains NaN or inf", Status.NONFINITE)
-    state = _fit_impl(params.cast(dtype), X, y, capacity, coef)
+    state = _fit_impl(params.cast(dtype), X, y, capacity, coef, prior)
     if concrete:
         raise_for(state.status, "fit")
     return state
 
 
-def _fit_impl(params: GPISParams, X, y, capacity: int, coef=None) -> GPISState:
+def _fit_impl(params: GPISParams, X, y, capacity: int, coef=None, prior=None) -> GPISState:
     n, dim = X.shape
     dtype = X.dtype
-    f = factorize(params, X, y, coef)
+    f = factorize(params, X, y, coef, prior=prior)
     ok = f.ok
     empty = init(params, capacity, dim, dtype, gradients=coef is not None)
     if coef is not None:
@@ -277,7 +346,22 @@ def _fit_impl(params: GPISParams, X, y, capacity: int, coef=None) -> GPISState:
         n_rejected=(~ok).astype(jnp.int32),
         params=params,
         coef=empty.coef,
+        prior=select_prior(ok, prior, None, params.prior_mean, dtype),
     )
+
+
+def select_prior(
+    ok: jax.Array, new: PriorParams | None, old: PriorParams | None, m0, dtype
+) -> PriorParams | None:
+    """``new`` where ``ok`` else ``old`` (traceable); None on one side stands for the constant.
+
+    None against a :class:`PriorParams` becomes :func:`jaxgpis.priors.constant_prior` of
+    ``m0`` (the same model), so the result has the pytree structure of ``new``.
+    """
+    if new is None:
+        return None
+    old = constant_prior(m0, dtype) if old is None else old
+    return PriorParams(*(jnp.where(ok, a, b) for a, b in zip(new, old, strict=True)))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -2,11 +2,13 @@
 
 With ``v = L^{-1} kappa(x)``:
 
-* mean:      ``mu(x) = m + kappa(x)^T L^{-T} w`` (one back-solve per call, shared by ``vmap``),
+* mean:      ``mu(x) = m(x) + kappa(x)^T L^{-T} w`` (one back-solve per call, shared by ``vmap``),
 * variance:  ``V(x) = k(x, x) - ||L^{-1} kappa(x)||^2``,
-* joint:     ``mu = m + v.w`` and ``V = k - v.v`` (see :func:`predict`).
+* joint:     ``mu = m(x) + v.w`` and ``V = k - v.v`` (see :func:`predict`).
 
-Single-point functions, batched with ``vmap``; gradients and Hessians are autodiff of them.
+``m(x)`` is the constant ``params.prior_mean`` or the state's prior mean function
+(``state.prior``, see :func:`prior_at`); it does not change the variance. Single-point
+functions, batched with ``vmap``; gradients and Hessians are autodiff of them (through ``m``).
 """
 
 from __future__ import annotations
@@ -15,9 +17,10 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxgpis.gpis.factor import forward_solve, valid_mask, weights
+from jaxgpis.gpis.factor import forward_solve, prior_rows, valid_mask, weights
 from jaxgpis.gpis.types import GPISState
 from jaxgpis.kernels import functional_covariance, kernel_vector
+from jaxgpis.priors import prior_mean
 
 __all__ = [
     "kappa",
@@ -28,6 +31,7 @@ __all__ = [
     "mean_with_weights",
     "normal",
     "predict",
+    "prior_at",
     "variance",
     "variance_grad",
 ]
@@ -59,13 +63,24 @@ def kappa_matrix(state: GPISState, Xq: jax.Array) -> jax.Array:
     return jnp.where(valid_mask(state)[:, None], K, 0.0)
 
 
+def prior_at(state: GPISState, x: jax.Array) -> jax.Array:
+    """Prior mean ``m(x)`` at one ``(d,)`` point: ``params.prior_mean`` or ``state.prior``'s."""
+    if state.prior is None:
+        return state.params.prior_mean
+    return prior_mean(state.prior, x)
+
+
 def mean_with_weights(state: GPISState, b: jax.Array, x: jax.Array) -> jax.Array:
     """Posterior mean (eq. 2) at ``x`` given precomputed :func:`weights` ``b``."""
-    return state.params.prior_mean + jnp.dot(kappa(state, x), b)
+    return prior_at(state, x) + jnp.dot(kappa(state, x), b)
 
 
 def mean(state: GPISState, x: jax.Array) -> jax.Array:
-    """Posterior mean ``mu_F(x) = m + kappa(x)^T G^{-1}(Y - m)`` (eq. 2) at one ``(d,)`` point."""
+    """Posterior mean ``mu_F(x) = m(x) + kappa(x)^T G^{-1}(Y - m_rows)`` (eq. 2) at one point.
+
+    ``x`` is ``(d,)``; ``m`` is the prior mean (:func:`prior_at`), ``m_rows`` that of the data
+    rows (:func:`~jaxgpis.gpis.prior_rows`).
+    """
     return mean_with_weights(state, weights(state), x)
 
 
@@ -90,7 +105,8 @@ def predict(state: GPISState, Xq: jax.Array) -> tuple[jax.Array, jax.Array]:
     K = kappa_matrix(state, Xq)
     V = forward_solve(state, K)
     kxx = jax.vmap(lambda x: p.kernel_fn(x, x, p.length_scale))(Xq)
-    mu = p.prior_mean + V.T @ state.w
+    m = p.prior_mean if state.prior is None else prior_rows(p, state.prior, Xq)
+    mu = m + V.T @ state.w
     var = jnp.maximum(kxx - jnp.sum(V * V, axis=0), 0.0)
     return mu, var
 

@@ -24,6 +24,7 @@ class Status(enum.IntEnum):
     NONFINITE = 2  #: NaN or inf in the input
     BAD_PIVOT = 3  #: non-positive (or numerically zero) new pivot, e.g. a duplicate with tiny noise
     BAD_INDEX = 4  #: ``remove`` index outside ``[0, n)``
+    BAD_PRIOR = 5  #: the prior mean (:class:`jaxgpis.priors.PriorParams`) is NaN or inf
 
 
 class GPISError(ValueError):
@@ -43,6 +44,7 @@ STATUS_MESSAGES: dict[Status, str] = {
         "data for this noise level; increase `noise` or drop the point"
     ),
     Status.BAD_INDEX: "remove: index out of range",
+    Status.BAD_PRIOR: "the prior mean is NaN or inf (at its parameters or at the data)",
 }
 
 
@@ -107,7 +109,7 @@ class GPISState(NamedTuple):
         X: ``(cap, d)`` inputs; rows ``>= n`` are zero.
         y: ``(cap,)`` targets (0 on the surface, 1 in free space); zero padded.
         Lt: ``(cap, cap)`` upper Cholesky factor ``L^T`` of ``G``, identity in the padding.
-        w: ``(cap,)`` ``L^{-1} (y - m)``, zero padded.
+        w: ``(cap,)`` ``L^{-1} (y - m_rows)`` (prior means of the rows), zero padded.
         n: int32 scalar, number of valid observations.
         status: int32 scalar, :class:`Status` of the last update.
         n_rejected: int32 scalar, number of rejected updates so far.
@@ -116,6 +118,11 @@ class GPISState(NamedTuple):
             observes the linear functional ``coef[i, 0] f(X[i]) + coef[i, 1:] . grad f(X[i])``
             (``(1, 0, ..)`` a value, ``(0, e_k)`` a partial derivative; see :func:`add_gradient`).
             Create it with ``init(..., gradients=True)`` or :func:`enable_gradients`.
+        prior: None for the constant prior mean ``params.prior_mean`` (the paper's model), else
+            a :class:`jaxgpis.priors.PriorParams` prior mean function ``m(x)``: the GP models
+            the residual ``y - m(X)`` and ``mu(x) = m(x) + kappa(x)^T G^{-1} (y - m_rows)``,
+            where a row observing ``a f(x) + v . grad f(x)`` has prior ``a m(x) + v . grad m(x)``.
+            ``y`` holds the raw targets either way. Swap it with :func:`set_prior`.
     """
 
     X: jax.Array
@@ -127,6 +134,7 @@ class GPISState(NamedTuple):
     n_rejected: jax.Array
     params: GPISParams
     coef: Any = None
+    prior: Any = None
 
     @property
     def capacity(self) -> int:

@@ -1,7 +1,9 @@
-"""Incremental updates of the factor: append one row or a block, delete a row (downdate).
+"""Incremental updates of the factor: append one row or a block, delete a row, swap the prior.
 
 Instead of the weights ``b = G^{-1}(y - m)`` the state keeps ``w = L^{-1}(y - m)``, which extends
-in O(n) when a row is appended, so :func:`add` costs one triangular solve (O(cap^2)). Called
+in O(n) when a row is appended, so :func:`add` costs one triangular solve (O(cap^2)). ``m`` is
+the prior mean of each row (:func:`~jaxgpis.gpis.prior_rows`); the prior does not enter ``G``,
+so :func:`set_prior` changes it with one forward solve and leaves the factor alone. Called
 eagerly, each update validates its input and raises :class:`GPISError`; under ``jit`` it never
 raises: a rejected update returns the state unchanged except for ``status`` (a :class:`Status`
 code) and the ``n_rejected`` counter.
@@ -17,23 +19,29 @@ from jax.scipy.linalg import solve_triangular
 from jaxgpis.gpis.factor import (
     forward_solve,
     gram,
-    prior_values,
+    prior_rows,
+    select_prior,
     valid_mask,
     value_coef,
 )
-from jaxgpis.gpis.predict import kappa
+from jaxgpis.gpis.predict import kappa, prior_at
 from jaxgpis.gpis.types import GPISError, GPISState, Status
 from jaxgpis.gpis.validate import (
     NO_COEF_MESSAGE,
     check_points,
+    check_prior,
     first_failure,
     guarded,
     pivot_rtol,
+    prior_is_finite,
+    raise_for,
     require_room,
 )
 from jaxgpis.kernels import functional_covariance
+from jaxgpis.numerics import is_concrete
+from jaxgpis.priors import PriorParams
 
-__all__ = ["add", "add_many", "append_block", "remove"]
+__all__ = ["add", "add_many", "append_block", "remove", "set_prior"]
 
 
 def _finish(old: GPISState, new: GPISState, status: jax.Array) -> GPISState:
@@ -84,14 +92,25 @@ def _add_impl(state: GPISState, x, y) -> GPISState:
     full = n >= cap
     finite = jnp.isfinite(x).all() & jnp.isfinite(y) & jnp.isfinite(d2)
     piv_ok = d2 > pivot_rtol(dtype) * kxx
-    ok = ~full & finite & piv_ok
-    status = first_failure(
-        (~full, Status.FULL), (finite, Status.NONFINITE), (piv_ok, Status.BAD_PIVOT)
-    )
+    m_x = prior_at(state, x)
+    if state.prior is None:
+        ok = ~full & finite & piv_ok
+        status = first_failure(
+            (~full, Status.FULL), (finite, Status.NONFINITE), (piv_ok, Status.BAD_PIVOT)
+        )
+    else:
+        prior_ok = jnp.isfinite(m_x)
+        ok = ~full & finite & prior_ok & piv_ok
+        status = first_failure(
+            (~full, Status.FULL),
+            (finite, Status.NONFINITE),
+            (prior_ok, Status.BAD_PRIOR),
+            (piv_ok, Status.BAD_PIVOT),
+        )
     idx = jnp.minimum(n, cap - 1)
     d = jnp.sqrt(jnp.where(ok, d2, 1.0))
     col = jnp.where(ok, l.at[idx].set(d), state.Lt[:, idx])
-    w_new = (y - p.prior_mean - jnp.dot(l, state.w)) / d
+    w_new = (y - m_x - jnp.dot(l, state.w)) / d
     new = state._replace(
         X=state.X.at[idx].set(jnp.where(ok, x, state.X[idx])),
         y=state.y.at[idx].set(jnp.where(ok, y, state.y[idx])),
@@ -176,14 +195,25 @@ def append_block(state: GPISState, X, y, coef=None) -> GPISState:
     piv_ok = jnp.isfinite(L22).all() & jnp.all(
         jnp.diagonal(L22) ** 2 > pivot_rtol(dtype) * jnp.diagonal(K22)
     )
-    ok = ~full & finite & piv_ok
-    status = first_failure(
-        (~full, Status.FULL), (finite, Status.NONFINITE), (piv_ok, Status.BAD_PIVOT)
-    )
+    m_rows = prior_rows(p, state.prior, X, C)
+    if state.prior is None:
+        ok = ~full & finite & piv_ok
+        status = first_failure(
+            (~full, Status.FULL), (finite, Status.NONFINITE), (piv_ok, Status.BAD_PIVOT)
+        )
+    else:
+        prior_ok = jnp.isfinite(m_rows).all()
+        ok = ~full & finite & prior_ok & piv_ok
+        status = first_failure(
+            (~full, Status.FULL),
+            (finite, Status.NONFINITE),
+            (prior_ok, Status.BAD_PRIOR),
+            (piv_ok, Status.BAD_PIVOT),
+        )
     start = jnp.minimum(n, cap - k)
     zero = jnp.zeros_like(start)
     L22s = jnp.where(ok, L22, jnp.eye(k, dtype=dtype))
-    w2 = solve_triangular(L22s, y - prior_values(p, C, k, dtype) - L21.T @ state.w, lower=True)
+    w2 = solve_triangular(L22s, y - m_rows - L21.T @ state.w, lower=True)
     block = L21 + lax.dynamic_update_slice(jnp.zeros((cap, k), dtype), L22s.T, (start, zero))
     old_block = lax.dynamic_slice(state.Lt, (zero, start), (cap, k))
     old_X = lax.dynamic_slice(state.X, (start, zero), (k, state.dim))
@@ -270,9 +300,60 @@ def _remove_core(state: GPISState, i) -> GPISState:
         e0 = value_coef(1, state.dim, dtype)[0]
         coef = jnp.where(last[:, None], e0, state.coef[src])
     valid = idx < n - 1
-    prior = prior_values(state.params, coef, cap, dtype)
+    prior = prior_rows(state.params, state.prior, X, coef)
     w = solve_triangular(Lt.T, jnp.where(valid, y - prior, 0.0), lower=True)
     return state._replace(X=X, y=y, Lt=Lt.astype(dtype), w=w, n=n - 1, coef=coef)
 
 
 _remove_jit = jax.jit(_remove_impl)
+
+
+def set_prior(state: GPISState, prior: PriorParams | None) -> GPISState:
+    """Swap the prior mean of a GPIS, keeping its data and factor (one forward solve, O(cap^2)).
+
+    The prior mean does not enter the covariance ``G``, so only ``w = L^{-1}(y - m_rows)``
+    changes: the raw targets ``y`` are kept and the residuals under the new prior solved once
+    over the valid rows. Use it to re-fit a :class:`~jaxgpis.priors.PriorParams` to the
+    contacts so far (:func:`jaxgpis.priors.fit_prior`) during exploration.
+
+    Jittable and vmappable (e.g. over a batch of priors). Going from ``prior=None`` to a
+    :class:`~jaxgpis.priors.PriorParams` (or back) changes the pytree structure; in a
+    ``lax.scan`` carry start from ``init(..., prior=constant_prior(m))`` instead.
+
+    Args:
+        state: the GPIS (``dim = 3`` for a superquadric prior).
+        prior: the new prior mean, or None for the constant ``params.prior_mean``.
+
+    Returns:
+        The state with ``prior`` and the new ``w``. Under ``jit`` a prior that is NaN/inf (its
+        parameters, or its value at a data row) leaves the model unchanged (the old prior, or
+        its equivalent :func:`~jaxgpis.priors.constant_prior` when it was None) and sets
+        ``status = BAD_PRIOR``.
+
+    Raises:
+        GPISError: a malformed prior; eagerly also a non-finite one (the message names the
+            parameter, e.g. ``prior.center``).
+    """
+    prior = check_prior(prior, state.dim, state.dtype, "set_prior")
+    if not is_concrete(state, prior):
+        return _set_prior_impl(state, prior)
+    new = _set_prior_jit(state, prior)
+    raise_for(new.status, "set_prior")
+    return new
+
+
+def _set_prior_impl(state: GPISState, prior: PriorParams | None) -> GPISState:
+    valid = valid_mask(state)
+    m_rows = prior_rows(state.params, prior, state.X, state.coef)
+    w = forward_solve(state, jnp.where(valid, state.y - m_rows, 0.0))
+    if prior is None:
+        return _finish(state, state._replace(w=w, prior=None), jnp.int32(Status.OK))
+    ok = prior_is_finite(prior) & jnp.isfinite(w).all()
+    new = state._replace(
+        w=jnp.where(ok, w, state.w),
+        prior=select_prior(ok, prior, state.prior, state.params.prior_mean, state.dtype),
+    )
+    return _finish(state, new, first_failure((ok, Status.BAD_PRIOR)))
+
+
+_set_prior_jit = jax.jit(_set_prior_impl)

@@ -17,13 +17,16 @@ import numpy as np
 
 from jaxgpis.gpis.types import STATUS_MESSAGES, GPISError, GPISState, Status
 from jaxgpis.numerics import is_concrete
+from jaxgpis.priors import PriorParams
 
 __all__ = [
     "NO_COEF_MESSAGE",
     "check_points",
+    "check_prior",
     "first_failure",
     "guarded",
     "pivot_rtol",
+    "prior_is_finite",
     "raise_for",
     "require_room",
 ]
@@ -95,6 +98,65 @@ def check_points(X: Any, dim: int | None, where: str, batch: bool) -> jax.Array:
     if not jnp.issubdtype(X.dtype, jnp.floating) and not jnp.issubdtype(X.dtype, jnp.integer):
         raise GPISError(f"{where}: points must be a real array, got dtype {X.dtype}")
     return X
+
+
+#: shapes of the fields of an (unbatched) :class:`PriorParams`; ``cost`` is a diagnostic only
+_PRIOR_SHAPES = {
+    "center": (3,),
+    "rotation": (3, 3),
+    "axes": (3,),
+    "eps": (2,),
+    "slope": (),
+    "weight": (),
+    "m0": (),
+    "cost": (),
+}
+
+
+def prior_is_finite(prior: PriorParams) -> jax.Array:
+    """bool scalar: every parameter of ``prior`` except its diagnostic ``cost`` is finite."""
+    return jnp.all(
+        jnp.stack([jnp.isfinite(getattr(prior, f)).all() for f in _PRIOR_SHAPES if f != "cost"])
+    )
+
+
+def check_prior(prior: Any, dim: int, dtype, where: str) -> PriorParams | None:
+    """Type, shape (and, eagerly, finiteness) check of a prior mean; cast to ``dtype``.
+
+    Args:
+        prior: None (the constant ``params.prior_mean``) or a :class:`PriorParams`.
+        dim: input dimension of the GPIS (a superquadric prior needs 3).
+        dtype: the state's float dtype.
+        where: name of the calling function, for the message.
+
+    Returns:
+        ``prior`` with its leaves as ``dtype`` arrays (None stays None).
+
+    Raises:
+        GPISError: a wrong type, dimension or shape; eagerly also a NaN/inf parameter (the
+            message names it, e.g. ``prior.axes``; ``Status.BAD_PRIOR``). Under ``jit`` a
+            non-finite prior is reported in ``status`` by the update instead.
+    """
+    if prior is None:
+        return None
+    if not isinstance(prior, PriorParams):
+        raise GPISError(
+            f"{where}: prior must be a jaxgpis.priors.PriorParams or None, got "
+            f"{type(prior).__name__}"
+        )
+    if dim != 3:
+        raise GPISError(f"{where}: a superquadric prior needs a 3-D GPIS, got dim={dim}")
+    prior = PriorParams(*(jnp.asarray(a).astype(dtype) for a in prior))
+    for f, shape in _PRIOR_SHAPES.items():
+        if getattr(prior, f).shape != shape:
+            raise GPISError(
+                f"{where}: prior.{f} must have shape {shape}, got {getattr(prior, f).shape}"
+            )
+    if is_concrete(prior):
+        for f in _PRIOR_SHAPES:
+            if f != "cost" and not np.all(np.isfinite(np.asarray(getattr(prior, f)))):
+                raise GPISError(f"{where}: prior.{f} contains NaN or inf", Status.BAD_PRIOR)
+    return prior
 
 
 def guarded(
