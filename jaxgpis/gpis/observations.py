@@ -47,7 +47,8 @@ def add_observations(state: GPISState, X, coef, y) -> GPISState:
     The general form of :func:`add_many` (a block append of ``k`` rows, all or nothing); values,
     partial and directional derivatives can be mixed in one block. The noise variance of a row is
     ``coef[i, 0]^2 noise^2 + |coef[i, 1:]|^2 gradient_noise^2`` and its prior mean
-    ``coef[i, 0] m``. Eager calls on a value-only state enable gradients first (host-side);
+    ``coef[i, 0] m`` (with a prior function ``state.prior``: ``coef[i, 0] m(x) + coef[i, 1:] .
+    grad m(x)``). Eager calls on a value-only state enable gradients first (host-side);
     under ``jit`` the state must already have them (:func:`enable_gradients`).
 
     Args:
