@@ -1,12 +1,27 @@
 """Tests for jaxgpis.shapes.mesh: analytic solids as meshes, winding-number sign, file loading."""
 
+import pickle
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
 from jaxgpis.shapes import Box, Mesh, Sphere
-from tests.test_shapes_base import ALL, ICO, ICO_TM, POS, POSE, ROT, N, query_points
+from tests.test_shapes_base import (
+    ALL,
+    ICO,
+    ICO_TM,
+    POS,
+    POSE,
+    ROT,
+    N,
+    grad_batch,
+    padded,
+    query_points,
+)
 
 
 def test_box_mesh_equals_analytic_box():
@@ -81,3 +96,130 @@ def test_mesh_batch_chunking():
     X = query_points(ICO, 300, seed=16)  # 320 faces: 512 padded rows in chunks of 128
     np.testing.assert_allclose(ICO.sdf_batch(X)[:N], ICO.sdf_batch(X[:N]), atol=1e-15)
     assert ICO.sdf_batch(np.zeros((0, 3))).shape == (0,)
+
+
+# ---- the grid path (distance grid + exact refinement within the band) ---------------------------
+# A finely subdivided box (sharp edges and corners test the pseudo-normal sign) and a torus (a
+# non-convex, smooth surface), both above EXACT_MAX_FACES, so that exact=None picks the grid.
+_BOX_TM = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
+for _ in range(4):  # flat 1:4 splits keep the edges sharp: 3072 faces
+    _BOX_TM = _BOX_TM.subdivide()
+GBOX = Mesh.from_trimesh(_BOX_TM, **POSE)
+_TOR_TM = trimesh.creation.torus(
+    major_radius=0.15, minor_radius=0.05, major_sections=96, minor_sections=24
+)
+GTOR = Mesh.from_trimesh(_TOR_TM, **POSE)
+GRID = {"box": GBOX, "torus": GTOR}
+
+
+def near_points(mesh, n, seed, band=0.02):
+    """Points within `band` of the surface (both sides): surface samples moved along a random
+    direction by up to band."""
+    rng = np.random.default_rng(seed)
+    S = mesh.sample_surface(n, seed)
+    u = rng.normal(size=(n, 3))
+    return S + u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(0, band, (n, 1))
+
+
+def test_grid_path_is_chosen_for_large_meshes():
+    assert not GBOX.exact and not GTOR.exact and ALL["mesh"].exact and ICO.exact
+    assert len(GBOX.faces) > 2048 and GBOX.n_candidates < len(GBOX.faces)
+    assert GBOX.band == 0.02 and GBOX.cell == pytest.approx(0.01)
+    assert "exact=False" in repr(GBOX)
+
+
+@pytest.mark.parametrize("name", GRID)
+def test_grid_sdf_exact_near_surface(name, dtype):
+    mesh = GRID[name]
+    X = near_points(mesh, 120, seed=30)
+    ref = np.asarray(mesh.sdf_exact_batch(X))  # float64 brute force (winding-number sign)
+    assert np.sum(ref < 0) > 20 and np.sum(ref > 0) > 20  # both signs
+    got = padded(mesh.sdf_batch, X.astype(dtype))
+    assert got.dtype == dtype
+    atol = 1e-5 if dtype == np.float32 else 1e-12
+    np.testing.assert_allclose(got, ref, atol=atol)
+
+
+@pytest.mark.parametrize("name", GRID)
+def test_grid_sdf_far_within_cell_and_right_sign(name, dtype):
+    """Off the band the grid interpolates node distances: within about a cell, right sign; far
+    outside the grid it is the distance to the grid box plus the value there (an upper bound)."""
+    mesh = GRID[name]
+    X = np.concatenate(
+        [query_points(mesh, 60, seed=31, margin=0.3), near_points(mesh, 60, 31, 0.05)]
+    )
+    ref = np.asarray(mesh.sdf_exact_batch(X))
+    got = padded(mesh.sdf_batch, X.astype(dtype)).astype(np.float64)
+    assert np.all(np.sign(got) == np.sign(ref))
+    assert np.sum(ref < -mesh.band) >= 3 and np.sum(ref > mesh.band) > 40  # off the band
+    lo, hi = mesh.grid_box
+    body = np.asarray(mesh.to_body(X))
+    inside = np.all((body >= lo) & (body <= hi), axis=1)
+    assert 10 < np.sum(inside) < len(X)
+    assert np.all(np.abs(got - ref)[inside] <= 1.5 * mesh.cell)
+    assert np.all(got[~inside] >= ref[~inside] - 1e-6)  # outside the grid: an upper bound
+    assert np.all(got[~inside] <= ref[~inside] + 0.5 * np.linalg.norm(hi - lo))
+
+
+@pytest.mark.parametrize("name", GRID)
+def test_grid_gradient_is_exact_normal_near_surface(name, dtype):
+    mesh = GRID[name]
+    X = near_points(mesh, 100, seed=32).astype(dtype)
+    g = grad_batch(mesh, X)
+    ref = padded(jax.jit(jax.vmap(jax.grad(mesh.sdf_exact))), X.astype(np.float64))
+    np.testing.assert_allclose(g, ref, atol=1e-4 if dtype == np.float32 else 1e-9)
+    np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1, atol=1e-5)
+    n = np.asarray(mesh.normal_batch(X))
+    np.testing.assert_allclose(n, ref, atol=1e-4 if dtype == np.float32 else 1e-9)
+
+
+def test_grid_newton_projection_in_jitted_loop():
+    """p <- p - sdf(p) grad sdf(p) inside a jitted while_loop lands on the surface."""
+    mesh = GBOX
+
+    @jax.jit
+    def project(p):
+        def body(c):
+            p, k = c
+            return p - mesh.sdf(p) * jax.grad(mesh.sdf)(p), k + 1
+
+        return jax.lax.while_loop(
+            lambda c: (jnp.abs(mesh.sdf(c[0])) > 1e-12) & (c[1] < 20), body, (p, 0)
+        )
+
+    X = near_points(mesh, 20, seed=33)
+    for x in X:
+        p, k = project(jnp.asarray(x))
+        assert abs(float(mesh.sdf_exact(p))) < 1e-12 and int(k) <= 3
+
+
+def test_grid_mesh_pickles_and_poses_without_rebuild():
+    moved = GTOR.posed(position=(1.0, 2.0, 3.0), rotation=ROT)
+    assert not moved.exact and np.array_equal(moved.grid_box, GTOR.grid_box)
+    X = near_points(GTOR, 10, seed=34)
+    np.testing.assert_allclose(moved.sdf_batch(X - POS + (1.0, 2.0, 3.0)), GTOR.sdf_batch(X))
+    with pytest.raises(ValueError, match="orthonormal"):
+        GTOR.posed(rotation=2 * ROT)
+    back = pickle.loads(pickle.dumps(GTOR))
+    np.testing.assert_array_equal(back.sdf_batch(X), GTOR.sdf_batch(X))
+
+
+def test_exact_flag_and_band_validation():
+    tm = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
+    small_grid = Mesh.from_trimesh(tm, exact=False, cell=0.02, **POSE)
+    X = query_points(small_grid, N, seed=35)
+    near = np.abs(np.asarray(ALL["mesh"].sdf_batch(X))) < 0.02
+    np.testing.assert_allclose(
+        small_grid.sdf_batch(X)[near], ALL["mesh"].sdf_batch(X)[near], atol=1e-12
+    )
+    with pytest.raises(ValueError, match="band"):
+        Mesh.from_trimesh(tm, band=0.0)
+    with pytest.raises(ValueError, match="cell"):
+        Mesh.from_trimesh(tm, exact=False, cell=-1.0)
+
+
+def test_from_file_unreadable_raises_value_error(tmp_path):
+    path = tmp_path / "garbage.obj"
+    path.write_bytes(b"\xff\xfe\xfa not a mesh \x00\x01")
+    with pytest.raises(ValueError, match="garbage.obj"):
+        Mesh.from_file(path)

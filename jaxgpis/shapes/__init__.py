@@ -11,7 +11,8 @@ a rotation matrix *world_from_body*; a world point ``x`` maps to the body frame 
 * ``sdf`` is the exact Euclidean signed distance for ``Box``, ``Sphere``, ``Cylinder``, ``Torus``,
   ``Bowl`` (its elliptic profile's closest point by a polyline search and Newton steps),
   ``Ellipsoid`` (closest point by bisection on the Lagrange multiplier, exact to rounding) and
-  ``Mesh`` (exact point-triangle distances, sign from the generalised winding number).
+  ``Mesh`` (exact point-triangle distances, sign from the generalised winding number; on large
+  meshes exact within ``band`` of the surface and grid-interpolated farther away).
 * ``sample_surface(n, key)`` runs on the host (numpy) and returns world points (n, 3), float64,
   uniformly distributed by area and deterministic given the key.
 * ``bounds(margin)`` is the exact world axis-aligned bounding box (2, 3); ``characteristic_size``
@@ -21,12 +22,27 @@ a rotation matrix *world_from_body*; a world point ``x`` maps to the body frame 
 ``size`` as an alias of ``characteristic_size``.
 
 The package: ``base`` (the ``Shape`` base class, host-side sampling helpers, ``numpy_rng``),
-``primitives`` (Box, Sphere, Cylinder, Ellipsoid, Torus), ``bowl`` (Bowl) and ``mesh`` (Mesh).
+``primitives`` (Box, Sphere, Cylinder, Ellipsoid, Torus), ``bowl`` (Bowl), ``mesh`` (Mesh: exact
+brute force for small meshes, a distance grid with exact refinement near the surface for large
+ones) and ``ycb`` (``ycb(name)``: YCB objects as meshes, the optional ``[ycb]`` extra).
 """
 
 from jaxgpis.shapes.base import Shape, numpy_rng
 from jaxgpis.shapes.bowl import Bowl
 from jaxgpis.shapes.mesh import Mesh
 from jaxgpis.shapes.primitives import Box, Cylinder, Ellipsoid, Sphere, Torus
+from jaxgpis.shapes.ycb import YCB_BENCHMARK, ycb
 
-__all__ = ["Shape", "Box", "Sphere", "Cylinder", "Ellipsoid", "Torus", "Bowl", "Mesh", "numpy_rng"]
+__all__ = [
+    "Shape",
+    "Box",
+    "Sphere",
+    "Cylinder",
+    "Ellipsoid",
+    "Torus",
+    "Bowl",
+    "Mesh",
+    "numpy_rng",
+    "ycb",
+    "YCB_BENCHMARK",
+]

@@ -8,6 +8,7 @@ the sign from the generalised winding number. trimesh is needed only for files a
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 from pathlib import Path
@@ -210,21 +211,24 @@ def _pair_dist2(
 
 
 def _surface_samples(tri: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points on every face with every face point within ``spacing`` of one of its own samples.
+    """Points on every face, every face point lying within ``spacing`` of one of its own samples.
 
-    Each face gets the barycentric lattice with ``m = ceil(longest edge / spacing)`` subdivisions
-    (a point of a triangle lies within its longest edge of each corner).
+    Each face is split into ``m**2`` similar sub-triangles of longest edge at most
+    ``1.5 spacing`` and sampled at their centroids (a centroid lies within 2/3 of the longest
+    edge of every point of its triangle); most faces of a fine mesh get one sample.
 
     Returns:
         ``(points, face)``: (S, 3) samples and (S,) the index of the face each lies on.
     """
     edge = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
-    m = np.maximum(1, np.ceil(edge / spacing)).astype(int)
+    m = np.maximum(1, np.ceil(edge / (1.5 * spacing))).astype(int)
     pts, lab = [], []
     for k in np.unique(m):
         idx = np.flatnonzero(m == k)
-        i, j = np.triu_indices(k + 1)
-        u, v = (k - j) / k, (j - i) / k  # all (u, v) >= 0 with u + v <= 1 on the lattice 1/k
+        i, j = np.triu_indices(k)  # i <= j < k: (i, j - i) runs over i + j' <= k - 1
+        u, v = [i + 1 / 3], [j - i + 1 / 3]  # centroids of the upward sub-triangles
+        i2, j2 = np.triu_indices(k - 1)
+        u, v = np.concatenate(u + [i2 + 2 / 3]) / k, np.concatenate(v + [j2 - i2 + 2 / 3]) / k
         t = tri[idx]
         P = t[:, None, 0] + u[:, None] * (t[:, None, 1] - t[:, None, 0])
         pts.append((P + v[:, None] * (t[:, None, 2] - t[:, None, 0])).reshape(-1, 3))
@@ -381,6 +385,8 @@ class Mesh(Shape):
     cell: float | None = dataclasses.field(default=None, kw_only=True)
 
     def _validate(self) -> None:
+        if "_geom" in self.__dict__:  # a copy made by ``posed``: the geometry is already built
+            return
         V = np.asarray(self.vertices, dtype=np.float64)
         if V.ndim != 2 or V.shape[1] != 3 or len(V) < 4:
             raise ValueError(f"vertices must have shape (V >= 4, 3), got {V.shape}")
@@ -433,6 +439,19 @@ class Mesh(Shape):
             grid.update(tri=tri, pn=pn)
             object.__setattr__(self, "_grid", {k: frozen_array(v) for k, v in grid.items()})
 
+    def posed(self, **pose: Any) -> Mesh:
+        """This mesh at another pose (``position``, ``rotation``), sharing its built geometry.
+
+        Unlike ``dataclasses.replace`` it does not rebuild the acceleration grid.
+        """
+        if set(pose) - {"position", "rotation"}:
+            raise TypeError(f"posed takes position and rotation, got {sorted(pose)}")
+        new = copy.copy(self)  # through __getstate__: without the compiled functions
+        object.__setattr__(new, "position", pose.get("position", (0.0, 0.0, 0.0)))
+        object.__setattr__(new, "rotation", pose.get("rotation"))
+        new.__post_init__()
+        return new
+
     def __getstate__(self) -> dict[str, Any]:
         state = super().__getstate__()
         return {k: v for k, v in state.items() if k not in ("_exact_jit", "_exact_batch_fn")}
@@ -450,6 +469,14 @@ class Mesh(Shape):
     def n_candidates(self) -> int:
         """K, the candidate faces per band cell (grid path), or F (exact path)."""
         return len(self.faces) if self.exact else self._grid["candidates"].shape[1]
+
+    @property
+    def grid_box(self) -> np.ndarray | None:
+        """The body-frame box (2, 3) the grid covers (bounds + ``band + 3 cell``), or None."""
+        if self.exact:
+            return None
+        lo = self._grid["origin"]
+        return np.stack([lo, lo + self._grid["shape"] * self._grid["cell"]])
 
     def _sdf_local(self, q):
         return self._exact_local(q) if self.exact else self._grid_local(q)
