@@ -111,7 +111,9 @@ class ExploreConfig:
             :func:`model_params`.
         prior_refit_distance: travel (m) between two prior fits (its own schedule: metric
             checkpoints never trigger one).
-        prior_min_contacts: contacts before the first prior fit.
+        prior_min_contacts: contacts before the first prior fit (about 1 m of sliding); until
+            then the ``"prior"`` model is the paper's GPIS (a superquadric fitted to one patch
+            closes tightly around it, measured: worse than no prior).
         prior_offsets: the prior fit also keeps free-space points this far (m) outside every
             second contact along the sensed contact normal (the idealised sensor reads the true
             normal; a robot reads the force direction). They enter the fit only, not the GP.
@@ -139,7 +141,7 @@ class ExploreConfig:
     normal_magnitude: float = 5.0
     model: str = "paper"
     prior_refit_distance: float = 0.25
-    prior_min_contacts: int = 20
+    prior_min_contacts: int = 100
     prior_offsets: tuple = (0.02, 0.05)
 
     def __post_init__(self):
@@ -400,7 +402,18 @@ class Run:
         prior = _fit_prior_jit(
             jnp.asarray(Xp, dtype), jnp.asarray(mask), jnp.asarray(Fp, dtype), jnp.asarray(fmask)
         )
-        state = _set_prior_jit(self.state, prior)
+        if self.state.prior is None:
+            if float(prior.weight) == 0.0:
+                return  # the fit failed: stay with the paper's model for now
+            # the first prior: switch from the paper's GP to the residual GP (one
+            # refactorisation of the n rows so far; every later fit is one forward solve)
+            X, y = gpis.valid_data(self.state)
+            coef = None if self.state.coef is None else self.state.coef[: int(self.state.n)]
+            state = gpis.fit(
+                model_params(cfg.model).cast(dtype), X, y, self.capacity, coef=coef, prior=prior
+            )
+        else:
+            state = _set_prior_jit(self.state, prior)
         if int(state.status) == gpis.Status.OK:
             self.state = state
 
@@ -635,7 +648,8 @@ def explore(
     if not (budget > 0 and math.isfinite(budget)):
         raise ValueError(f"budget must be a positive number of metres, got {budget}")
     cfg = dataclasses.replace(config or ExploreConfig(), **overrides)
-    params = params or model_params(cfg.model)
+    # the prior model starts as the paper's GPIS and switches at its first prior fit
+    params = params or model_params("paper")
     policy = make_policy(strategy, cfg, acquisition) if isinstance(strategy, str) else strategy
     name = getattr(policy, "name", type(policy).__name__)
     seed = (
