@@ -51,9 +51,10 @@ from jaxgpis.strategies.policies import Observation, Plan, PlanKind, Policy
 
 STRATEGIES = ("greedy", "global", "random_probe", "active_probe", "greedy_global")
 MODELS = ("paper", "prior")
-#: the configuration :func:`explore` recommends (measured by ``benchmarks/shapes.py``)
+#: the best configuration measured so far by ``benchmarks/shapes.py`` (its targets are checked
+#: for it); :func:`explore`'s defaults stay the paper's until the full benchmark confirms it
 RECOMMENDED_MODEL = "prior"
-RECOMMENDED_STRATEGY = "greedy"
+RECOMMENDED_STRATEGY = "global"
 
 
 def model_params(model: str) -> GPISParams:

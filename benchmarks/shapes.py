@@ -1,0 +1,357 @@
+"""Shape-accuracy benchmark: does what the robot learns look like the object?
+
+Every object x strategy x model x seed is explored in the idealised simulator to the largest
+budget, with the metrics observed at the travel checkpoints (they never change a run). Reported
+per (object, strategy, model, travel): median and range over seeds of the Hausdorff and Chamfer
+distances (m and % of the object's bounding-box diagonal) and of the uncertainty measure U
+(eq. 8), and the travel each run needs to reach Hausdorff <= 5 % of the diagonal (at checkpoint
+resolution). The targets of the shape-accuracy issue are printed as PASS/MISS.
+
+Run::
+
+    python benchmarks/shapes.py --quick     # box, cracker box, banana; 2 seeds; 2 m (development)
+    python benchmarks/shapes.py             # all 8 objects, 5 seeds, 8 m (hours on 2 cores)
+    python benchmarks/shapes.py --objects box bowl --models paper prior --seeds 3 --budget 4
+
+Each finished run is appended to ``benchmarks/results/shapes_runs.jsonl`` as it completes, so
+a killed benchmark keeps its finished runs and ``--resume`` skips them. The summary goes to
+``benchmarks/results/shapes.json`` (written atomically), which ``benchmarks/report.py``-style
+tables in the README are generated from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from jaxgpis import experiments, shapes  # noqa: E402
+from jaxgpis.sim import kinematic  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+TRAVELS = (0.5, 1.0, 2.0, 4.0, 8.0)
+STRATEGIES = ("greedy", "global", "greedy_global", "random_probe", "active_probe")
+SLIDING = ("greedy", "global", "greedy_global")
+PROBING = ("random_probe", "active_probe")
+
+
+def make_object(name: str) -> shapes.Shape:
+    """The benchmark's objects at paper scale (YCB scans x2.5, centred)."""
+    if name == "box":
+        return shapes.Box()
+    if name == "bowl":
+        return shapes.Bowl()
+    if name == "cylinder":
+        return shapes.Cylinder(radius=0.15, height=0.3)
+    if name == "torus":
+        return shapes.Torus(major_radius=0.2, minor_radius=0.07)
+    return shapes.ycb(name, scale=2.5)
+
+
+OBJECTS = ("box", "bowl", "cylinder", "torus", *shapes.YCB_BENCHMARK)
+
+
+def run_one(obj: str, strategy: str, model: str, seed: int, budget: float, settings: dict):
+    shape = make_object(obj)
+    diag = shape.characteristic_size
+    cps = tuple(t for t in TRAVELS if t <= budget + 1e-9)
+    t0 = time.perf_counter()
+    res = kinematic.explore(
+        shape,
+        strategy,
+        budget=budget,
+        key=seed,
+        start_direction=experiments.start_direction(seed),
+        checkpoints=cps,
+        model=model,
+        **settings,
+    )
+    at = {
+        str(t): {
+            "hausdorff": res.at(t, "hausdorff"),
+            "chamfer": res.at(t, "chamfer"),
+            "uncertainty": res.at(t, "uncertainty"),
+        }
+        for t in cps
+    }
+    reach = experiments.travel_to_reach(res, 0.05 * diag)
+    return {
+        "object": obj,
+        "strategy": strategy,
+        "model": model,
+        "seed": seed,
+        "status": res.status,
+        "diagonal_m": diag,
+        "at": at,
+        "travel_to_5pct_m": reach if math.isfinite(reach) else None,
+        "final_travel_m": float(res.travel[-1]) if len(res.travel) else 0.0,
+        "n_points": int(res.state.n),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _key(r: dict) -> tuple:
+    return (r["object"], r["strategy"], r["model"], r["seed"])
+
+
+def _stats(values) -> dict:
+    v = np.array([x for x in values if x is not None and np.isfinite(x)], float)
+    if len(v) == 0:
+        return {"median": None, "min": None, "max": None, "n": 0}
+    return {
+        "median": float(np.median(v)),
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "n": int(len(v)),
+    }
+
+
+def summarise(runs: list[dict], budget: float) -> list[dict]:
+    rows = []
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r["object"], r["strategy"], r["model"]), []).append(r)
+    for (obj, strat, model), rs in sorted(groups.items()):
+        diag = rs[0]["diagonal_m"]
+        for t in (t for t in TRAVELS if t <= budget + 1e-9):
+            h = [r["at"][str(t)]["hausdorff"] for r in rs]
+            c = [r["at"][str(t)]["chamfer"] for r in rs]
+            u = [r["at"][str(t)]["uncertainty"] for r in rs]
+            rows.append(
+                {
+                    "object": obj,
+                    "strategy": strat,
+                    "model": model,
+                    "travel": t,
+                    "seeds": len(rs),
+                    "hausdorff_m": _stats(h),
+                    "hausdorff_pct": _stats([100 * x / diag if x is not None else None for x in h]),
+                    "chamfer_m": _stats(c),
+                    "chamfer_pct": _stats([100 * x / diag if x is not None else None for x in c]),
+                    "uncertainty": _stats(u),
+                }
+            )
+        reach = [r["travel_to_5pct_m"] for r in rs]
+        med = float(np.median([x if x is not None else math.inf for x in reach]))
+        rows.append(
+            {
+                "object": obj,
+                "strategy": strat,
+                "model": model,
+                # None: not reached within the budget (strict JSON has no Infinity)
+                "travel_to_5pct_m": reach,
+                "travel_to_5pct_median_m": med if math.isfinite(med) else None,
+            }
+        )
+    return rows
+
+
+def _median(rows, obj, strat, model, travel, field):
+    for r in rows:
+        if (r["object"], r["strategy"], r["model"], r.get("travel")) == (obj, strat, model, travel):
+            return r[field]["median"]
+    return None
+
+
+def targets(rows: list[dict], model: str, strategy: str, budget: float) -> list[tuple[str, bool]]:
+    """The issue's targets for the recommended (model, strategy), PASS/MISS each."""
+    out = []
+    objs = sorted({r["object"] for r in rows})
+    for obj in objs:
+        for t, lim in ((4.0, 8.0), (8.0, 5.0)):
+            if t > budget + 1e-9:
+                continue
+            h = _median(rows, obj, strategy, model, t, "hausdorff_pct")
+            out.append(
+                (
+                    f"{obj}: Hausdorff <= {lim:g} % at {t:g} m (median {h})",
+                    h is not None and h <= lim,
+                )
+            )
+        if budget >= 4.0:
+            c = _median(rows, obj, strategy, model, 4.0, "chamfer_pct")
+            out.append((f"{obj}: Chamfer <= 1.5 % at 4 m (median {c})", c is not None and c <= 1.5))
+        for t in (t for t in (1.0, 2.0, 4.0, 8.0) if t <= budget + 1e-9):
+            for base in PROBING:
+                for field, name in (("hausdorff_m", "Hausdorff"), ("uncertainty", "U")):
+                    a = _median(rows, obj, strategy, model, t, field)
+                    b = _median(rows, obj, base, model, t, field)
+                    if a is None or b is None:
+                        continue
+                    out.append(
+                        (f"{obj}: {name} below {base} at {t:g} m ({a:.4g} vs {b:.4g})", a < b)
+                    )
+    return out
+
+
+def markdown(summary: dict) -> str:
+    """The README table of a summary: per object, strategy and model, the median Hausdorff
+    (% of the diagonal) at each checkpoint, Chamfer and U at the last, and the travel to reach
+    Hausdorff <= 5 % (median over seeds; range in brackets when there are several seeds)."""
+    st = summary["settings"]
+    cps = st["checkpoints_m"]
+    rows = summary["rows"]
+    by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in rows}
+
+    def cell(stats, fmt="{:.1f}"):
+        if stats["median"] is None:
+            return "-"
+        m = fmt.format(stats["median"])
+        if stats["n"] > 1:
+            return f"{m} [{fmt.format(stats['min'])}, {fmt.format(stats['max'])}]"
+        return m
+
+    head = (
+        "| object | strategy | model | "
+        + " | ".join(f"H % at {t:g} m" for t in cps)
+        + f" | C % at {cps[-1]:g} m | U at {cps[-1]:g} m | travel to H <= 5 % |"
+    )
+    lines = [head, "|" + "---|" * (6 + len(cps))]
+    for obj in st["objects"]:
+        for strat in st["strategies"]:
+            for model in st["models"]:
+                if (obj, strat, model, cps[-1]) not in by:
+                    continue
+                hs = [cell(by[obj, strat, model, t]["hausdorff_pct"]) for t in cps]
+                last = by[obj, strat, model, cps[-1]]
+                reach = by[obj, strat, model, None]["travel_to_5pct_median_m"]
+                lines.append(
+                    f"| {obj} | {strat} | {model} | "
+                    + " | ".join(hs)
+                    + f" | {cell(last['chamfer_pct'], '{:.2f}')} | "
+                    f"{cell(last['uncertainty'], '{:.2f}')} | "
+                    f"{'not reached' if reach is None else f'{reach:g} m'} |"
+                )
+    return "\n".join(lines)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="3 objects, 2 seeds, 2 m")
+    ap.add_argument("--objects", nargs="+", default=None, choices=OBJECTS)
+    ap.add_argument("--strategies", nargs="+", default=None, choices=STRATEGIES)
+    ap.add_argument("--models", nargs="+", default=None, choices=kinematic.MODELS)
+    ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--budget", type=float, default=None)
+    ap.add_argument("--mesh-resolution", type=int, default=40)
+    ap.add_argument("--hausdorff-samples", type=int, default=4000)
+    ap.add_argument("--resume", action="store_true", help="skip runs already in the JSONL")
+    ap.add_argument("--tag", default="shapes", help="results file stem")
+    ap.add_argument(
+        "--table-only", action="store_true", help="print the table of the saved summary and exit"
+    )
+    args = ap.parse_args(argv)
+    if args.seeds is not None and args.seeds < 1:
+        ap.error("--seeds must be >= 1")
+    if args.budget is not None and not (args.budget > 0 and math.isfinite(args.budget)):
+        ap.error("--budget must be a positive number of metres")
+    if args.table_only:
+        print(markdown(json.loads((RESULTS / f"{args.tag}.json").read_text())))
+        return 0
+    quick = args.quick
+    objects = args.objects or (("box", "003_cracker_box", "011_banana") if quick else OBJECTS)
+    strategies = args.strategies or STRATEGIES
+    models = args.models or kinematic.MODELS
+    seeds = args.seeds or (2 if quick else 5)
+    budget = args.budget or (2.0 if quick else 8.0)
+    settings = dict(mesh_resolution=args.mesh_resolution, hausdorff_samples=args.hausdorff_samples)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    jsonl = RESULTS / f"{args.tag}_runs.jsonl"
+    done: dict[tuple, dict] = {}
+    if args.resume and jsonl.exists():
+        for line in jsonl.read_text().splitlines():
+            try:
+                r = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by a kill
+            done[_key(r)] = r
+    elif jsonl.exists():
+        jsonl.unlink()
+    todo = [
+        (o, s, m, k)
+        for o in objects
+        for m in models
+        for s in strategies
+        for k in range(seeds)
+        if (o, s, m, k) not in done
+    ]
+    print(
+        f"shapes benchmark: {len(objects)} objects x {len(strategies)} strategies x "
+        f"{len(models)} models x {seeds} seeds, budget {budget} m; {len(todo)} runs to do, "
+        f"{len(done)} done",
+        flush=True,
+    )
+    t_start = time.perf_counter()
+    for i, (o, s, m, k) in enumerate(todo):
+        r = run_one(o, s, m, k, budget, settings)
+        done[_key(r)] = r
+        with jsonl.open("a") as fh:
+            fh.write(json.dumps(r) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        last = r["at"][str(max(t for t in TRAVELS if t <= budget + 1e-9))]
+        print(
+            f"[{i + 1}/{len(todo)}] {o:>20} {s:>13} {m:>6} seed {k}: "
+            f"H {100 * last['hausdorff'] / r['diagonal_m']:5.1f} %  U {last['uncertainty']:.3f}  "
+            f"({r['seconds']:.0f} s, {time.perf_counter() - t_start:.0f} s total)",
+            flush=True,
+        )
+    runs = [r for r in done.values() if r["object"] in objects and r["model"] in models]
+    rows = summarise(runs, budget)
+    rec_model, rec_strategy = kinematic.RECOMMENDED_MODEL, kinematic.RECOMMENDED_STRATEGY
+    checks = targets(rows, rec_model, rec_strategy, budget) if rec_model in models else []
+    for text, ok in checks:
+        print(f"  {'PASS' if ok else 'MISS'}  {text}")
+    summary = {
+        "settings": {
+            "objects": list(objects),
+            "strategies": list(strategies),
+            "models": list(models),
+            "seeds": seeds,
+            "budget_m": budget,
+            "checkpoints_m": [t for t in TRAVELS if t <= budget + 1e-9],
+            "mesh_resolution": args.mesh_resolution,
+            "hausdorff_samples": args.hausdorff_samples,
+            "dtype": "float64",
+            "simulator": "idealised (jaxgpis.sim.kinematic)",
+            "recommended": {"model": rec_model, "strategy": rec_strategy},
+        },
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "loadavg": os.getloadavg(),
+            "python": sys.version.split()[0],
+            "jax": jax.__version__,
+        },
+        "rows": rows,
+        "targets": [{"target": t, "pass": ok} for t, ok in checks],
+        "seconds": time.perf_counter() - t_start,
+    }
+    _write_atomic(RESULTS / f"{args.tag}.json", json.dumps(summary, indent=1, default=float))
+    table = markdown(summary)
+    _write_atomic(RESULTS / f"{args.tag}.md", table + "\n")
+    print(table)
+    print(f"wrote {RESULTS / (args.tag + '.json')} and {jsonl}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
