@@ -258,6 +258,11 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--table-only", action="store_true", help="print the table of the saved summary and exit"
     )
+    ap.add_argument(
+        "--summarise-only",
+        action="store_true",
+        help="summarise the finished runs of the JSONL (no new runs; missing ones are listed)",
+    )
     args = ap.parse_args(argv)
     if args.seeds is not None and args.seeds < 1:
         ap.error("--seeds must be >= 1")
@@ -276,7 +281,7 @@ def main(argv=None) -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     jsonl = RESULTS / f"{args.tag}_runs.jsonl"
     done: dict[tuple, dict] = {}
-    if args.resume and jsonl.exists():
+    if (args.resume or args.summarise_only) and jsonl.exists():
         for line in jsonl.read_text().splitlines():
             try:
                 r = json.loads(line)
@@ -300,6 +305,9 @@ def main(argv=None) -> int:
         flush=True,
     )
     t_start = time.perf_counter()
+    missing = [] if not args.summarise_only else [list(t) for t in todo]
+    if args.summarise_only:
+        todo = []
     for i, (o, s, m, k) in enumerate(todo):
         r = run_one(o, s, m, k, budget, settings)
         done[_key(r)] = r
@@ -341,6 +349,7 @@ def main(argv=None) -> int:
             "python": sys.version.split()[0],
             "jax": jax.__version__,
         },
+        "missing_runs": missing,
         "rows": rows,
         "targets": [{"target": t, "pass": ok} for t, ok in checks],
         "seconds": time.perf_counter() - t_start,
