@@ -1,0 +1,233 @@
+"""Settings and results of the idealised explorer: :class:`ExploreConfig`, :class:`ExploreResult`,
+the strategy and model names, and the limits every run is checked against.
+
+Re-exported by :mod:`jaxgpis.sim.kinematic` (import them from there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any
+
+import numpy as np
+
+from jaxgpis import metrics
+from jaxgpis.gpis import GPISParams, GPISState
+from jaxgpis.numerics import check_number, check_vector
+
+__all__ = [
+    "MAX_RESOLUTION",
+    "MAX_ROWS",
+    "MIN_SPACING",
+    "MODELS",
+    "RECOMMENDED_MODEL",
+    "RECOMMENDED_STRATEGY",
+    "STRATEGIES",
+    "ExploreConfig",
+    "ExploreResult",
+    "model_params",
+]
+
+STRATEGIES = ("greedy", "global", "random_probe", "active_probe", "greedy_global")
+MODELS = ("paper", "prior")
+#: the best configuration measured so far by ``benchmarks/shapes.py`` (its targets are checked
+#: for it); :func:`explore`'s defaults stay the paper's until the full benchmark confirms it
+RECOMMENDED_MODEL = "prior"
+RECOMMENDED_STRATEGY = "global"
+
+
+def model_params(model: str) -> GPISParams:
+    """The GPIS hyperparameters of a surface model (see ``ExploreConfig.model``)."""
+    if model == "paper":
+        return GPISParams()
+    if model == "prior":
+        return GPISParams(length_scale=0.1, noise=0.1, kernel="matern52")
+    raise ValueError(f"unknown model {model!r}; use one of {MODELS}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExploreConfig:
+    """Settings of an exploration run (defaults follow the paper where it says).
+
+    Attributes:
+        alpha: greedy step length (m), eq. 28.
+        spacing: travel between two tactile samples (m).
+        start_direction: ``(3,)`` direction in which the object is known to lie; the probe
+            starts outside the object's bounds and moves along it. Default ``(-1, 0, -0.3)``.
+        start_offset: lateral offset of the start ray from the object centre (m).
+        free_min_distance: free-space samples are recorded only this far (m) from the surface.
+        approach_length: touch probes record free space along this last stretch of approach.
+        lift_cost: travel charged per lift-off/touch-down of the probing baselines (m).
+        checkpoint: travel between metric evaluations (m). Observation only: it never changes
+            the run (see ``retarget_distance`` for the re-planning of ``greedy_global``).
+        checkpoints: explicit travel lengths (m) for the metric evaluations instead of a regular
+            ``checkpoint`` spacing (e.g. ``(0.5, 1, 2, 4, 8)``); 0 is always recorded.
+        mesh_resolution: grid cells per axis for the metric meshes.
+        plan_resolution: grid cells per axis for planning meshes (global, active probe).
+        t_star: fraction of each global path travelled before re-planning.
+        min_horizon: shortest stretch travelled per global plan (m).
+        retarget_ratio: greedy_global re-targets when V(probe) < ratio * max vertex variance.
+        retarget_distance: greedy travel (m) between two re-target checks of greedy_global.
+        u_threshold: stop when the uncertainty measure falls below it (None: budget only); it
+            is evaluated at the metric checkpoints, so with it the checkpoints decide when a
+            run stops (never where it goes).
+        hausdorff_samples: samples of each surface for the Hausdorff distance.
+        margin: metric/planning meshes cover the object's bounds plus this margin (m).
+        normals: also record the surface normal at every contact (a sensor that measures
+            normals, e.g. from the force direction): ``"none"`` (default, the paper),
+            ``"tangent"`` (zero tangential derivatives, 2 extra GP rows per contact) or
+            ``"gradient"`` (full gradient ``normal_magnitude * n``, 3 extra rows); see
+            :func:`jaxgpis.add_normal`. The idealised sensor reads the true shape's normal.
+        normal_magnitude: gradient length for ``normals="gradient"``.
+        model: the surface model. ``"paper"``: the paper's GPIS (constant prior mean 1, IMQ
+            ``l = 0.2``, ``sigma_n = 0.3``). ``"prior"``: a superquadric prior mean fitted to the
+            contacts (:mod:`jaxgpis.priors`), re-fitted every ``prior_refit_distance`` metres of
+            travel, with a short-range GP (Matern-5/2, ``l = 0.1``, ``sigma_n = 0.1``) on the
+            residual, so untouched regions extrapolate the object instead of bulging. See
+            :func:`model_params`.
+        prior_refit_distance: travel (m) between two prior fits (its own schedule: metric
+            checkpoints never trigger one).
+        prior_min_contacts: contacts before the first prior fit (about 1 m of sliding); until
+            then the ``"prior"`` model is the paper's GPIS (a superquadric fitted to one patch
+            closes tightly around it, measured: worse than no prior).
+        prior_offsets: the prior fit also keeps free-space points this far (m) outside every
+            second contact along the sensed contact normal (the idealised sensor reads the true
+            normal; a robot reads the force direction). They enter the fit only, not the GP.
+    """
+
+    alpha: float = 0.04
+    spacing: float = 0.01
+    start_direction: tuple = (-1.0, 0.0, -0.3)
+    start_offset: tuple = (0.0, 0.0, 0.0)
+    free_min_distance: float = 0.03
+    approach_length: float = 0.10
+    lift_cost: float = 0.20
+    checkpoint: float = 0.25
+    checkpoints: tuple | None = None
+    mesh_resolution: int = 40
+    plan_resolution: int = 32
+    t_star: float = 0.5
+    min_horizon: float = 0.05
+    retarget_ratio: float = 0.5
+    retarget_distance: float = 0.25
+    u_threshold: float | None = None
+    hausdorff_samples: int = 4000
+    margin: float = 0.2
+    normals: str = "none"
+    normal_magnitude: float = 5.0
+    model: str = "paper"
+    prior_refit_distance: float = 0.25
+    prior_min_contacts: int = 100
+    prior_offsets: tuple = (0.02, 0.05)
+
+    def __post_init__(self):
+        c = functools.partial(_check, "ExploreConfig")
+        c("alpha", self.alpha, lo=0.0, lo_open=True)
+        c("spacing", self.spacing, lo=MIN_SPACING)
+        c("free_min_distance", self.free_min_distance, lo=0.0)
+        c("approach_length", self.approach_length, lo=self.free_min_distance, lo_open=True)
+        c("lift_cost", self.lift_cost, lo=0.0)
+        c("checkpoint", self.checkpoint, lo=0.0, lo_open=True)
+        if self.checkpoints is not None:
+            if len(self.checkpoints) == 0:
+                raise ValueError("ExploreConfig.checkpoints must be None or a non-empty tuple")
+            for t in self.checkpoints:
+                c("checkpoints[i]", t, lo=0.0)
+        c("mesh_resolution", self.mesh_resolution, lo=4, hi=MAX_RESOLUTION, integer=True)
+        c("plan_resolution", self.plan_resolution, lo=4, hi=MAX_RESOLUTION, integer=True)
+        c("t_star", self.t_star, lo=0.0, hi=1.0, lo_open=True)
+        c("min_horizon", self.min_horizon, lo=0.0, lo_open=True)
+        c("retarget_ratio", self.retarget_ratio, lo=0.0, hi=1.0)
+        c("retarget_distance", self.retarget_distance, lo=0.0, lo_open=True)
+        if self.u_threshold is not None:
+            c("u_threshold", self.u_threshold, lo=0.0)
+        c("hausdorff_samples", self.hausdorff_samples, lo=10, hi=1_000_000, integer=True)
+        c("margin", self.margin, lo=0.0, hi=10.0)
+        c("normal_magnitude", self.normal_magnitude, lo=0.0, lo_open=True)
+        c("prior_refit_distance", self.prior_refit_distance, lo=0.0, lo_open=True)
+        c("prior_min_contacts", self.prior_min_contacts, lo=4, integer=True)
+        for d in self.prior_offsets:
+            c("prior_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0)
+        check_vector(self.start_direction, "ExploreConfig.start_direction", nonzero=True)
+        check_vector(self.start_offset, "ExploreConfig.start_offset")
+        if self.model not in MODELS:
+            raise ValueError(f"ExploreConfig.model must be one of {MODELS}, got {self.model!r}")
+        if self.normals not in _NORMAL_MODES:
+            raise ValueError(
+                f"ExploreConfig.normals must be one of {sorted(_NORMAL_MODES)}, got "
+                f"{self.normals!r}"
+            )
+
+    @property
+    def rows_per_contact(self) -> int:
+        """GP rows one contact sample takes (1 value + the normal rows)."""
+        return _NORMAL_MODES[self.normals]
+
+
+_NORMAL_MODES = {"none": 1, "tangent": 3, "gradient": 4}
+MIN_SPACING = 1e-3  #: shortest sample spacing (m): 1 mm
+MAX_RESOLUTION = 256  #: most grid cells per axis of a metric or planning mesh
+MAX_ROWS = 16384  #: most GP rows of one run (a float64 factor of 2 GiB)
+
+
+def _check(owner: str, name: str, value, **kw):
+    return check_number(value, f"{owner}.{name}", **kw)
+
+
+@dataclasses.dataclass
+class ExploreResult:
+    """Outcome of :func:`explore`; histories are recorded at every checkpoint.
+
+    Attributes:
+        strategy: the strategy name.
+        status: ``"ok"``, ``"threshold"`` (stopped by ``u_threshold``), ``"stalled"`` (the
+            strategy cannot move the probe any more, e.g. greedy at the maximum of a
+            normal-finding acquisition, where the global re-plan has nowhere better to go) or
+            ``"no_contact"``.
+        travel: ``(K,)`` travel (m) at the checkpoints (0 = first contact).
+        n_points: ``(K,)`` data points in the model.
+        uncertainty: ``(K,)`` uncertainty measure (eq. 8).
+        hausdorff: ``(K,)`` Hausdorff distance to the true surface (m).
+        chamfer: ``(K,)`` Chamfer distance to the true surface (m).
+        state: the final GPIS state.
+        path: ``(T, 3)`` probe positions where samples were taken (approach and contacts).
+        in_contact: ``(T,)`` bool, True where the sample was a contact (``c = 0``).
+        touches: ``(P, 3)`` touch points of the probing baselines (empty when sliding).
+        mesh: the final metric mesh (or None).
+        seconds: wall time.
+        message: a human-readable note (e.g. why there was no contact).
+        normal_error: ``(K,)`` mean angle (degrees) between the GP normal and the true normal
+            at the true-surface samples (:func:`jaxgpis.metrics.normal_error`).
+    """
+
+    strategy: str
+    status: str
+    travel: np.ndarray
+    n_points: np.ndarray
+    uncertainty: np.ndarray
+    hausdorff: np.ndarray
+    chamfer: np.ndarray
+    state: GPISState
+    path: np.ndarray
+    in_contact: np.ndarray
+    touches: np.ndarray
+    mesh: Any
+    seconds: float
+    message: str = ""
+    normal_error: np.ndarray | None = None
+
+    def at(self, travel: float, field: str = "uncertainty") -> float:
+        """``field`` at a travel length, linearly interpolated between checkpoints.
+
+        NaN outside the recorded range (before the first contact or past the end of the run).
+        Touch probes record only after each touch, so their checkpoints are irregular.
+        """
+        t = np.asarray(self.travel)
+        if len(t) == 0 or travel < t[0] - 1e-9 or travel > t[-1] + 1e-9:
+            return math.nan
+        return float(np.interp(travel, t, np.asarray(getattr(self, field), float)))
+
+    def history(self) -> metrics.History:
+        return metrics.History(self.travel, self.n_points, self.uncertainty, self.hausdorff)
