@@ -59,7 +59,9 @@ def main(argv: list[str]) -> int:
             # packages when missing (the test skips itself where that is impossible)
             if os.name == "posix":
                 run("bash", ROOT / ".ci" / "ensure-chromium")
-            run(PY, "-m", "pytest", "-q", *rest)
+            # two workers, one test file each at a time (module fixtures compile once): the
+            # suite is ~13 min on one core of a 2-core machine, ~9 min on both
+            run(PY, "-m", "pytest", "-q", "-n", "2", "--dist", "loadfile", *rest)
         elif task == "test-slow":
             run(PY, "-m", "pytest", "-q", "-m", "slow", *rest)
         elif task == "lint":  # CI runs it before the tests; `test` itself does not lint

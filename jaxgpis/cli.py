@@ -123,19 +123,10 @@ def parse_object(spec: str):
 
 
 def _ycb(name: str):
-    import importlib
+    from jaxgpis import shapes
 
     try:
-        mod = importlib.import_module("jaxgpis.shapes.ycb")
-    except ImportError as e:
-        raise ValueError(
-            f"YCB object {name!r}: the YCB loader (jaxgpis.shapes.ycb) is not available ({e})"
-        ) from None
-    load = getattr(mod, "ycb", None) or getattr(mod, "load", None)
-    if load is None:
-        raise ValueError(f"YCB object {name!r}: jaxgpis.shapes.ycb has no ycb() loader")
-    try:
-        return load(name)
+        return shapes.ycb(name)
     except (ImportError, OSError, KeyError, ValueError) as e:
         raise ValueError(f"YCB object {name!r}: {e}") from None
 

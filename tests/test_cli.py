@@ -162,7 +162,7 @@ def test_bad_arguments_in_a_subprocess(argv, message, tmp_path):
     assert p.stderr.startswith("usage: jaxgpis explore")
 
 
-def test_parse_object(tmp_path):
+def test_parse_object(tmp_path, monkeypatch):
     from jaxgpis import shapes
 
     assert np.allclose(parse_object("box:0.5,0.4,0.25")[0].size, (0.5, 0.4, 0.25))
@@ -177,10 +177,12 @@ def test_parse_object(tmp_path):
     trimesh.creation.box((0.2, 0.1, 0.1)).export(stl)
     m, tag = parse_object(str(stl))
     assert isinstance(m, shapes.Mesh) and tag == "my_part"
-    try:
-        parse_object("003_cracker_box")
-    except ValueError as e:  # no YCB loader or data here: a clear message, not a traceback
-        assert "YCB object '003_cracker_box'" in str(e)
+    # a YCB name goes to shapes.ycb (the real scans are tested in test_shapes_ycb.py; building
+    # one's distance grid takes ~20-40 s, too long to repeat here)
+    calls = []
+    monkeypatch.setattr(shapes, "ycb", lambda name, **kw: calls.append(name) or shapes.Sphere())
+    obj, _ = parse_object("003_cracker_box")
+    assert calls == ["003_cracker_box"] and isinstance(obj, shapes.Sphere)
 
 
 def test_atomic_write_and_run_log(tmp_path):
