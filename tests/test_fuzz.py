@@ -94,3 +94,27 @@ def test_check_number(value, kw, ok):
     else:
         with pytest.raises(ValueError, match="x must"):
             numerics.check_number(value, "x", **kw)
+
+
+def test_a_rejected_jitted_fit_leaves_no_nan_anywhere(dtype):
+    """jit(fit) on data with a NaN is rejected (status NONFINITE) and every leaf of the state is
+    finite, so later good adds give finite gradients and normals (before: NaN stayed in the
+    padding rows and variance_grad returned NaN after later adds)."""
+    import jax
+    import jax.numpy as jnp
+
+    import jaxgpis as gp
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(20, 3)).astype(dtype)
+    X[3, 1] = np.nan
+    s = jax.jit(gp.fit, static_argnums=3)(gp.GPISParams(), X, np.zeros(20, dtype), 64)
+    assert int(s.status) == gp.Status.NONFINITE and int(s.n) == 0
+    for leaf in jax.tree_util.tree_leaves(s):
+        assert np.all(np.isfinite(np.asarray(leaf))), leaf
+    add = jax.jit(gp.add)
+    for p in rng.normal(size=(8, 3)).astype(dtype):
+        s = add(s, jnp.asarray(0.15 * p / np.linalg.norm(p)), jnp.zeros((), dtype))
+    q = jnp.asarray([0.2, 0.1, 0.0], dtype)
+    assert np.all(np.isfinite(np.asarray(gp.variance_grad(s, q))))
+    assert abs(float(jnp.linalg.norm(gp.normal(s, q))) - 1.0) < 1e-3

@@ -335,11 +335,12 @@ def _fit_impl(params: GPISParams, X, y, capacity: int, coef=None, prior=None) ->
         empty = empty._replace(
             coef=empty.coef.at[:n].set(jnp.where(ok, coef, value_coef(n, dim, dtype)))
         )
-    okf = ok.astype(dtype)
+    # a rejected fit leaves the empty buffers exactly: no NaN of the input survives in the
+    # padding (NaN * 0 is NaN), or later gradients of the state would be NaN
     return GPISState(
-        X=empty.X.at[:n].set(X * okf),
-        y=empty.y.at[:n].set(y * okf),
-        Lt=empty.Lt.at[:n, :n].set(f.Lt),
+        X=empty.X.at[:n].set(jnp.where(ok, X, 0.0)),
+        y=empty.y.at[:n].set(jnp.where(ok, y, 0.0)),
+        Lt=empty.Lt.at[:n, :n].set(jnp.where(ok, f.Lt, empty.Lt[:n, :n])),
         w=empty.w.at[:n].set(jnp.where(ok, f.w, 0.0)),
         n=jnp.where(ok, n, 0).astype(jnp.int32),
         status=f.status,
