@@ -89,7 +89,8 @@ def slide_step(
 def ray_cast(shape: Shape, origin, direction, max_distance: float = 3.0, tol: float = 1e-6):
     """Sphere tracing along a ray (host side). Returns ``(hit, t)``, the hit point
     ``origin + t d``."""
-    hit, t = _trace(shape, jnp.asarray(origin, float), jnp.asarray(direction, float), max_distance)
+    o, d = jnp.asarray(origin, float), jnp.asarray(direction, float)
+    hit, t = _trace_jit(shape, o, d, jnp.asarray(max_distance, o.dtype), tol)
     return bool(hit), float(t)
 
 
@@ -108,6 +109,10 @@ def _trace(shape: Shape, o, d, max_distance, tol: float = 1e-6, iters: int = 512
 
     t, _, hit = jax.lax.while_loop(cond, body, (jnp.zeros((), o.dtype), 0, jnp.asarray(False)))
     return hit, t
+
+
+# compiled once per shape (an eager while_loop would trace and compile on every call)
+_trace_jit = jax.jit(_trace, static_argnums=(0, 4, 5))
 
 
 def observe_contact(state: GPISState, shape: Shape, p, normals: str, magnitude: float):
