@@ -19,11 +19,13 @@ from jax import Array
 from jax.typing import ArrayLike
 
 __all__ = [
+    "check_array",
     "check_number",
     "check_vector",
     "chunked_map",
     "float_dtype",
     "is_concrete",
+    "nan_unless_finite",
     "safe_norm",
     "safe_sqrt",
     "safe_unit",
@@ -197,8 +199,7 @@ def check_number(
     Raises:
         error: naming ``name`` and the allowed range, for non-numbers, NaN/inf, out of range.
     """
-    left = f"({'-inf' if lo is None else lo}" if lo_open or lo is None else f"[{lo}"
-    rng = f"{left}, {'inf)' if hi is None else f'{hi}]'}"
+    rng = _range_text(lo, hi, lo_open)
     try:
         arr = np.asarray(value)
         if arr.shape != () or arr.dtype.kind not in "biuf":
@@ -230,3 +231,85 @@ def check_vector(
     if nonzero and not np.any(v != 0):
         raise error(f"{name} must be a non-zero vector, got {v.tolist()}")
     return v
+
+
+def _range_text(lo, hi, lo_open) -> str:
+    left = f"({'-inf' if lo is None else lo}" if lo_open or lo is None else f"[{lo}"
+    return f"{left}, {'inf)' if hi is None else f'{hi}]'}"
+
+
+def check_array(
+    value: Any,
+    name: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    error: type[Exception] = ValueError,
+) -> np.ndarray:
+    """Validate a concrete host or device array of any shape: real, finite, within a range.
+
+    The array form of :func:`check_number` (every element is checked), e.g. a hyperparameter
+    batched for ``vmap``. Reads the values to the host, so call it only on concrete arrays
+    (see :func:`is_concrete`), at a boundary.
+
+    Args:
+        value: a number or array (Python, NumPy or a concrete JAX array).
+        name: the argument's name, used in the message.
+        lo, hi: allowed range (``lo < value`` when ``lo_open``, else ``lo <= value``).
+        error: the exception type raised.
+
+    Returns:
+        The values as a NumPy array.
+
+    Raises:
+        error: naming ``name`` and the allowed range, for a non-real dtype, NaN/inf, or a value
+            out of range (the first offending value is quoted).
+    """
+    rng = _range_text(lo, hi, lo_open)
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        arr = np.asarray(None)
+    if arr.dtype.kind not in "biuf":
+        raise error(f"{name} must be a real number (or array) in {rng}, got {value!r}")
+    arr_f = arr.astype(np.float64)
+    bad = ~np.isfinite(arr_f)
+    if lo is not None:
+        bad |= (arr_f <= lo) if lo_open else (arr_f < lo)
+    if hi is not None:
+        bad |= arr_f > hi
+    if np.any(bad):
+        v = float(arr_f[bad].flat[0]) if arr_f.ndim else float(arr_f)
+        what = "finite (in" if not math.isfinite(v) else "in"
+        tail = ")" if not math.isfinite(v) else ""
+        raise error(f"{name} must be {what} {rng}{tail}, got {v:g}")
+    return arr
+
+
+@jax.custom_jvp
+def nan_unless_finite(x: ArrayLike) -> Array:
+    """Scalar ``0`` when every entry of ``x`` is finite, else ``NaN``; derivatives likewise.
+
+    Add it to a result computed from ``x`` so that a NaN or inf input gives NaN in the value
+    *and* in every derivative (``jax.grad``, ``jax.hessian``) instead of a finite number that
+    ignores the bad input (e.g. the prior mean far from all data). The derivatives of every
+    order are ``0`` for finite ``x`` (so they leave the result's derivatives unchanged) and NaN
+    otherwise.
+
+    Args:
+        x: array of any shape (floating).
+
+    Returns:
+        ``()`` array of ``x``'s dtype.
+    """
+    x = jnp.asarray(x)
+    return jnp.where(jnp.all(jnp.isfinite(x)), 0.0, jnp.nan).astype(x.dtype)
+
+
+@nan_unless_finite.defjvp
+def _nan_unless_finite_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    p = nan_unless_finite(x)
+    # linear in dx, so it transposes for reverse mode; NaN * dx is NaN for the bad input
+    return p, p * jnp.sum(dx)
