@@ -13,7 +13,6 @@ gives the prior of every observation row for both.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import NamedTuple
 
@@ -24,9 +23,11 @@ from jax.scipy.linalg import solve_triangular
 
 from jaxgpis.gpis.types import GPISError, GPISParams, GPISState, Status
 from jaxgpis.gpis.validate import (
+    all_passed,
     check_points,
     check_prior,
     first_failure,
+    param_checks,
     pivot_rtol,
     prior_is_finite,
     raise_for,
@@ -142,12 +143,14 @@ class Factorization(NamedTuple):
     Attributes:
         Lt: ``(N, N)`` upper factor ``L^T`` of ``G``; the identity where masked, and entirely
             the identity when ``ok`` is False.
-        w: ``(N,)`` ``L^{-1} (y - m_rows)``, zero where masked (the residual itself when not
-            ``ok``).
+        w: ``(N,)`` ``L^{-1} (y - m_rows)``, zero where masked (and entirely zero when not
+            ``ok``: every leaf is finite whatever the input).
         ok: bool scalar, the factorisation succeeded.
-        status: int32 :class:`Status`: ``NONFINITE`` for NaN/inf data, ``BAD_PRIOR`` for a
-            prior mean that is NaN/inf (its parameters or at the data), ``BAD_PIVOT`` when ``G``
-            is not numerically positive definite (a pivot ``L_ii^2 <= 100 eps G_ii``).
+        status: int32 :class:`Status`: ``BAD_PARAMS`` for a hyperparameter out of range
+            (traced), ``NONFINITE`` for NaN/inf data, ``BAD_PRIOR`` for a prior mean that is
+            NaN/inf (``params.prior_mean``, the prior's parameters or its value at the data),
+            ``BAD_PIVOT`` when ``G`` is not numerically positive definite (a pivot
+            ``L_ii^2 <= pivot_rtol(dtype) G_ii``, see :func:`~jaxgpis.gpis.pivot_rtol`).
     """
 
     Lt: jax.Array
@@ -195,13 +198,13 @@ def factorize(
     pivot_ok = jnp.isfinite(L).all() & jnp.all(
         jnp.diagonal(L) ** 2 > pivot_rtol(dtype) * jnp.diagonal(G)
     )
-    checks = [(finite, Status.NONFINITE)]
+    checks = [*param_checks(params), (finite, Status.NONFINITE)]
     if prior is not None:
         checks.append((prior_is_finite(prior) & jnp.isfinite(r).all(), Status.BAD_PRIOR))
     checks.append((pivot_ok, Status.BAD_PIVOT))
-    ok = functools.reduce(jnp.logical_and, [c for c, _ in checks])
+    ok = all_passed(checks)
     L = jnp.where(ok, L, jnp.eye(N, dtype=dtype))
-    w = solve_triangular(L, r, lower=True)
+    w = solve_triangular(L, jnp.where(ok, r, 0.0), lower=True)
     status = first_failure(*checks)
     return Factorization(Lt=L.T, w=w, ok=ok, status=status)
 
@@ -235,25 +238,31 @@ def init(
             stays fixed.
 
     Returns:
-        A state with ``n = 0`` (mean = prior mean everywhere, variance = ``k(x, x)``).
+        A state with ``n = 0`` (mean = prior mean everywhere, variance = ``k(x, x)``). With
+        traced hyperparameters out of range its ``status`` is ``BAD_PARAMS`` (``BAD_PRIOR``
+        for a NaN/inf ``prior_mean``), every update is rejected and the predictions are NaN.
 
     Raises:
-        GPISError: bad sizes, or (eagerly) a malformed or non-finite ``prior``.
+        GPISError: bad sizes, (eagerly) hyperparameters out of range, or a malformed or
+            non-finite ``prior``.
     """
     if int(capacity) < 1 or int(dim) < 1:
         raise GPISError(f"init: capacity and dim must be >= 1, got {capacity}, {dim}")
     dtype = jnp.dtype(dtype) if dtype is not None else jnp.result_type(float)
     capacity = int(capacity)
     prior = check_prior(prior, int(dim), dtype, "init")
+    params = params.cast(dtype)  # validates concrete values (raises GPISError)
     return GPISState(
         X=jnp.zeros((capacity, dim), dtype),
         y=jnp.zeros((capacity,), dtype),
         Lt=jnp.eye(capacity, dtype=dtype),
         w=jnp.zeros((capacity,), dtype),
         n=jnp.zeros((), jnp.int32),
-        status=jnp.zeros((), jnp.int32),
+        # traced hyperparameters out of range (e.g. under vmap) are flagged here, and every
+        # update of the state is then rejected with the same status
+        status=first_failure(*param_checks(params)),
         n_rejected=jnp.zeros((), jnp.int32),
-        params=params.cast(dtype),
+        params=params,
         coef=value_coef(capacity, dim, dtype) if gradients else None,
         prior=prior,
     )
@@ -296,7 +305,7 @@ def fit(
             failure returns an empty state whose ``status`` says why (with a non-finite prior:
             ``BAD_PRIOR``, and the constant prior ``params.prior_mean`` in its place).
     """
-    X = check_points(X, None, "fit", batch=True)
+    X = check_points(X, None, "fit", batch=True, name="X")
     y = jnp.asarray(y)
     n, dim = X.shape
     if n == 0:

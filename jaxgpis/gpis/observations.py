@@ -57,7 +57,7 @@ def add_observations(state: GPISState, X, coef, y) -> GPISState:
         coef: ``(k, d + 1)`` functional coefficients.
         y: ``(k,)`` observed values.
     """
-    X = check_points(X, state.dim, "add_observations", batch=True)
+    X = check_points(X, state.dim, "add_observations", batch=True, name="X")
     k = X.shape[0]
     coef = jnp.asarray(coef)
     y = jnp.asarray(y)
@@ -118,7 +118,7 @@ def add_gradient(state: GPISState, x, g, value=None) -> GPISState:
         value: optionally also observe ``f(x) = value`` in the same block (e.g. ``0.0`` for a
             contact with a measured normal).
     """
-    x = check_points(x, state.dim, "add_gradient", batch=False)
+    x = check_points(x, state.dim, "add_gradient", batch=False, name="x")
     g = jnp.asarray(g)
     if g.shape != (state.dim,):
         raise GPISError(f"add_gradient: g must have shape ({state.dim},), got {g.shape}")
@@ -153,7 +153,7 @@ def add_normal(state: GPISState, x, normal, magnitude=None, value=None) -> GPISS
         magnitude: None or the gradient length ``s``.
         value: optionally also observe ``f(x) = value`` in the same block (``0.0`` on contact).
     """
-    x = check_points(x, state.dim, "add_normal", batch=False)
+    x = check_points(x, state.dim, "add_normal", batch=False, name="x")
     normal = jnp.asarray(normal, state.dtype)
     if normal.shape != (state.dim,):
         raise GPISError(f"add_normal: normal must have shape ({state.dim},), got {normal.shape}")

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import math
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxgpis.kernels import Kernel, get_kernel
+from jaxgpis.numerics import check_array, is_concrete
 
-__all__ = ["STATUS_MESSAGES", "GPISError", "GPISParams", "GPISState", "Status"]
+__all__ = ["PARAM_RANGES", "STATUS_MESSAGES", "GPISError", "GPISParams", "GPISState", "Status"]
 
 
 class Status(enum.IntEnum):
@@ -24,7 +23,8 @@ class Status(enum.IntEnum):
     NONFINITE = 2  #: NaN or inf in the input
     BAD_PIVOT = 3  #: non-positive (or numerically zero) new pivot, e.g. a duplicate with tiny noise
     BAD_INDEX = 4  #: ``remove`` index outside ``[0, n)``
-    BAD_PRIOR = 5  #: the prior mean (:class:`jaxgpis.priors.PriorParams`) is NaN or inf
+    BAD_PRIOR = 5  #: the prior mean (``GPISParams.prior_mean`` or ``state.prior``) is NaN or inf
+    BAD_PARAMS = 6  #: a hyperparameter is NaN, inf or out of range (traced, e.g. under ``vmap``)
 
 
 class GPISError(ValueError):
@@ -45,16 +45,35 @@ STATUS_MESSAGES: dict[Status, str] = {
     ),
     Status.BAD_INDEX: "remove: index out of range",
     Status.BAD_PRIOR: "the prior mean is NaN or inf (at its parameters or at the data)",
+    Status.BAD_PARAMS: (
+        "a hyperparameter is out of range: GPISParams needs length_scale in (0, inf) and "
+        "noise, gradient_noise in [0, inf)"
+    ),
+}
+
+#: allowed range ``(lo, lo_open)`` of each numeric field of :class:`GPISParams` (all finite)
+PARAM_RANGES: dict[str, tuple[float | None, bool]] = {
+    "length_scale": (0, True),
+    "noise": (0, False),
+    "prior_mean": (None, False),
+    "gradient_noise": (0, False),
 }
 
 
-@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class GPISParams:
     """Hyperparameters (a pytree; the kernel is static, the numbers are leaves and can be vmapped).
 
     Defaults are the paper's: inverse-multiquadric kernel, ``l = 0.2``, ``sigma_n = 0.3``, prior
     mean ``m = 1`` (most of space is empty).
+
+    Construction validates every concrete value (Python and NumPy numbers, and concrete JAX
+    scalars or arrays, e.g. a batch of length scales for ``vmap``): ``length_scale`` in
+    ``(0, inf)``, ``noise`` and ``gradient_noise`` in ``[0, inf)``, ``prior_mean`` finite
+    (:data:`PARAM_RANGES`); a bad one raises :class:`GPISError` naming the field and the range.
+    Traced values (built inside ``jit``/``vmap``) cannot be checked here: the updates and
+    :func:`~jaxgpis.gpis.fit` check them and report ``Status.BAD_PARAMS`` (``BAD_PRIOR`` for
+    the prior mean) in the state instead, and the predictions of such a state are NaN.
 
     Attributes:
         length_scale: kernel length scale ``l``.
@@ -70,22 +89,24 @@ class GPISParams:
     length_scale: Any = 0.2
     noise: Any = 0.3
     prior_mean: Any = 1.0
-    kernel: Any = dataclasses.field(default="imq", metadata=dict(static=True))
+    kernel: Any = "imq"
     gradient_noise: Any = 0.1
 
     def __post_init__(self):
         get_kernel(self.kernel)  # validates the name
-        for name in ("length_scale", "noise", "gradient_noise"):
+        for name, (lo, lo_open) in PARAM_RANGES.items():
             v = getattr(self, name)
-            # validate host numbers only: unflattening passes placeholders inside
-            # transformations, and reading a device array here would block on it at every
-            # pytree reconstruction
-            if isinstance(v, int | float | np.number) or (
-                isinstance(v, np.ndarray) and v.ndim == 0
-            ):
-                v = float(v)
-                if not math.isfinite(v) or v < 0 or (name == "length_scale" and v == 0):
-                    raise GPISError(f"GPISParams.{name} must be positive and finite, got {v}")
+            # None appears in vmap in_axes specs; tracers are checked by the updates (status)
+            if v is None or not is_concrete(v):
+                continue
+            code = Status.BAD_PRIOR if name == "prior_mean" else Status.BAD_PARAMS
+            check_array(
+                v,
+                f"GPISParams.{name}",
+                lo=lo,
+                lo_open=lo_open,
+                error=lambda msg, code=code: GPISError(msg, code),
+            )
 
     @property
     def kernel_fn(self) -> Kernel:
@@ -100,6 +121,34 @@ class GPISParams:
             prior_mean=jnp.asarray(self.prior_mean, dtype),
             gradient_noise=jnp.asarray(self.gradient_noise, dtype),
         )
+
+
+_PARAM_LEAVES = ("length_scale", "noise", "prior_mean", "gradient_noise")
+
+
+def _params_flatten_with_keys(p: GPISParams):
+    keys = tuple((jax.tree_util.GetAttrKey(f), getattr(p, f)) for f in _PARAM_LEAVES)
+    return keys, p.kernel
+
+
+def _params_flatten(p: GPISParams):
+    return tuple(getattr(p, f) for f in _PARAM_LEAVES), p.kernel
+
+
+def _params_unflatten(kernel, leaves) -> GPISParams:
+    # rebuilt by JAX (outputs of jit, inside transformations): no validation, which would read
+    # (and block on) device values at every reconstruction; the values were checked when the
+    # user built the parameters, and traced ones are checked by the updates
+    p = object.__new__(GPISParams)
+    object.__setattr__(p, "kernel", kernel)
+    for f, v in zip(_PARAM_LEAVES, leaves, strict=True):
+        object.__setattr__(p, f, v)
+    return p
+
+
+jax.tree_util.register_pytree_with_keys(
+    GPISParams, _params_flatten_with_keys, _params_unflatten, _params_flatten
+)
 
 
 class GPISState(NamedTuple):

@@ -28,10 +28,12 @@ from jaxgpis.gpis.predict import kappa, prior_at
 from jaxgpis.gpis.types import GPISError, GPISState, Status
 from jaxgpis.gpis.validate import (
     NO_COEF_MESSAGE,
+    all_passed,
     check_points,
     check_prior,
     first_failure,
     guarded,
+    param_checks,
     pivot_rtol,
     prior_is_finite,
     raise_for,
@@ -71,7 +73,7 @@ def add(state: GPISState, x, y) -> GPISState:
         The new state. A rejected observation (full buffer, NaN/inf, non-positive pivot) leaves
         every buffer unchanged and sets ``status``; eager calls raise :class:`GPISError` instead.
     """
-    x = check_points(x, state.dim, "add", batch=False)
+    x = check_points(x, state.dim, "add", batch=False, name="x")
     y = jnp.asarray(y)
     if y.ndim != 0:
         raise GPISError(f"add: y must be a scalar, got shape {y.shape}")
@@ -93,20 +95,11 @@ def _add_impl(state: GPISState, x, y) -> GPISState:
     finite = jnp.isfinite(x).all() & jnp.isfinite(y) & jnp.isfinite(d2)
     piv_ok = d2 > pivot_rtol(dtype) * kxx
     m_x = prior_at(state, x)
-    if state.prior is None:
-        ok = ~full & finite & piv_ok
-        status = first_failure(
-            (~full, Status.FULL), (finite, Status.NONFINITE), (piv_ok, Status.BAD_PIVOT)
-        )
-    else:
-        prior_ok = jnp.isfinite(m_x)
-        ok = ~full & finite & prior_ok & piv_ok
-        status = first_failure(
-            (~full, Status.FULL),
-            (finite, Status.NONFINITE),
-            (prior_ok, Status.BAD_PRIOR),
-            (piv_ok, Status.BAD_PIVOT),
-        )
+    checks = [*param_checks(p), (~full, Status.FULL), (finite, Status.NONFINITE)]
+    if state.prior is not None:
+        checks.append((jnp.isfinite(m_x), Status.BAD_PRIOR))
+    checks.append((piv_ok, Status.BAD_PIVOT))
+    ok, status = all_passed(checks), first_failure(*checks)
     idx = jnp.minimum(n, cap - 1)
     d = jnp.sqrt(jnp.where(ok, d2, 1.0))
     col = jnp.where(ok, l.at[idx].set(d), state.Lt[:, idx])
@@ -137,7 +130,7 @@ def add_many(state: GPISState, X, y) -> GPISState:
         X: ``(k, d)`` points.
         y: ``(k,)`` targets.
     """
-    X = check_points(X, state.dim, "add_many", batch=True)
+    X = check_points(X, state.dim, "add_many", batch=True, name="X")
     y = jnp.asarray(y)
     k = X.shape[0]
     if y.shape != (k,):
@@ -196,20 +189,11 @@ def append_block(state: GPISState, X, y, coef=None) -> GPISState:
         jnp.diagonal(L22) ** 2 > pivot_rtol(dtype) * jnp.diagonal(K22)
     )
     m_rows = prior_rows(p, state.prior, X, C)
-    if state.prior is None:
-        ok = ~full & finite & piv_ok
-        status = first_failure(
-            (~full, Status.FULL), (finite, Status.NONFINITE), (piv_ok, Status.BAD_PIVOT)
-        )
-    else:
-        prior_ok = jnp.isfinite(m_rows).all()
-        ok = ~full & finite & prior_ok & piv_ok
-        status = first_failure(
-            (~full, Status.FULL),
-            (finite, Status.NONFINITE),
-            (prior_ok, Status.BAD_PRIOR),
-            (piv_ok, Status.BAD_PIVOT),
-        )
+    checks = [*param_checks(p), (~full, Status.FULL), (finite, Status.NONFINITE)]
+    if state.prior is not None:
+        checks.append((jnp.isfinite(m_rows).all(), Status.BAD_PRIOR))
+    checks.append((piv_ok, Status.BAD_PIVOT))
+    ok, status = all_passed(checks), first_failure(*checks)
     start = jnp.minimum(n, cap - k)
     zero = jnp.zeros_like(start)
     L22s = jnp.where(ok, L22, jnp.eye(k, dtype=dtype))
@@ -261,11 +245,12 @@ def remove(state: GPISState, i) -> GPISState:
 
 
 def _remove_impl(state: GPISState, i) -> GPISState:
-    ok = (i >= 0) & (i < state.n)
+    checks = [*param_checks(state.params), ((i >= 0) & (i < state.n), Status.BAD_INDEX)]
+    status = first_failure(*checks)
     return lax.cond(
-        ok,
+        all_passed(checks),
         lambda s: _finish(s, _remove_core(s, i), jnp.int32(Status.OK)),
-        lambda s: _finish(s, s, jnp.int32(Status.BAD_INDEX)),
+        lambda s: _finish(s, s, status),
         state,
     )
 
@@ -346,14 +331,21 @@ def _set_prior_impl(state: GPISState, prior: PriorParams | None) -> GPISState:
     valid = valid_mask(state)
     m_rows = prior_rows(state.params, prior, state.X, state.coef)
     w = forward_solve(state, jnp.where(valid, state.y - m_rows, 0.0))
+    checks = param_checks(state.params)
+    if prior is not None:
+        checks.append((prior_is_finite(prior), Status.BAD_PRIOR))
+    checks.append((jnp.isfinite(w).all(), Status.BAD_PRIOR))
+    ok = all_passed(checks)
     if prior is None:
-        return _finish(state, state._replace(w=w, prior=None), jnp.int32(Status.OK))
-    ok = prior_is_finite(prior) & jnp.isfinite(w).all()
+        # rejected only for bad hyperparameters (a NaN prior_mean): the model is flagged, and
+        # the old (finite) w is kept so that no NaN enters the state
+        new = state._replace(w=jnp.where(ok, w, state.w), prior=None)
+        return _finish(state, new, first_failure(*checks))
     new = state._replace(
         w=jnp.where(ok, w, state.w),
         prior=select_prior(ok, prior, state.prior, state.params.prior_mean, state.dtype),
     )
-    return _finish(state, new, first_failure((ok, Status.BAD_PRIOR)))
+    return _finish(state, new, first_failure(*checks))
 
 
 _set_prior_jit = jax.jit(_set_prior_impl)

@@ -8,6 +8,7 @@ the returned state instead. :func:`guarded` is that one eager-validate-then-jit 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -15,16 +16,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgpis.gpis.types import STATUS_MESSAGES, GPISError, GPISState, Status
+from jaxgpis.gpis.types import (
+    PARAM_RANGES,
+    STATUS_MESSAGES,
+    GPISError,
+    GPISParams,
+    GPISState,
+    Status,
+)
 from jaxgpis.numerics import is_concrete
 from jaxgpis.priors import PriorParams
 
 __all__ = [
     "NO_COEF_MESSAGE",
+    "all_passed",
     "check_points",
     "check_prior",
     "first_failure",
     "guarded",
+    "param_checks",
+    "params_ok",
     "pivot_rtol",
     "prior_is_finite",
     "raise_for",
@@ -39,8 +50,56 @@ NO_COEF_MESSAGE = (
 
 
 def pivot_rtol(dtype) -> float:
-    """Relative pivot tolerance: a pivot ``d^2 <= pivot_rtol * G_ii`` is rejected (``100 eps``)."""
-    return 100.0 * float(jnp.finfo(dtype).eps)
+    """Relative pivot tolerance: a pivot ``d^2 <= pivot_rtol * G_ii`` is rejected (``eps^(2/3)``).
+
+    ``2.4e-5`` in float32, ``3.7e-11`` in float64. Every update computes its new pivot
+    ``d^2 = G_ii - |l|^2`` from a triangular solve with the factor so far, whose error grows
+    with the factor's conditioning (about ``eps sqrt(G_ii / min d^2)`` relative); at
+    ``eps^(2/3)`` that error stays below the pivot itself, so an accepted pivot is a real one.
+    Below it (``100 eps`` before) a pivot could be pure round-off and be accepted: with noise
+    ``1e-8`` and near-duplicate points the condition number reached ``~1e16`` and the mean was
+    wrong by up to ``5e-3`` in float64 with status OK. With this tolerance the mean of an
+    accepted model is accurate to about ``eps^(1/3)`` of the targets' scale (measured: ``3e-5``
+    in float64, ``4e-3`` in float32 over 120 random ill-conditioned models against an
+    ``mpmath`` reference; ``benchmarks/results/reliability_core.json``, docs/architecture.md).
+    The noise floor ``noise^2 / G_ii`` of the paper's model (``0.09 / 5``) is far above it.
+    """
+    return float(jnp.finfo(dtype).eps) ** (2.0 / 3.0)
+
+
+def param_checks(params: GPISParams) -> list[tuple[jax.Array, Status]]:
+    """Traceable range checks of the hyperparameters, as ``(passed, status)`` pairs.
+
+    ``length_scale`` in ``(0, inf)``, ``noise`` and ``gradient_noise`` in ``[0, inf)``
+    (``BAD_PARAMS``), ``prior_mean`` finite (``BAD_PRIOR``): the ranges of
+    :data:`~jaxgpis.gpis.types.PARAM_RANGES`. Concrete parameters were already checked when
+    built; these catch traced ones (e.g. a ``vmap`` over length scales containing a negative
+    one), which the kernels would otherwise use as ``|l|``. For :func:`first_failure`.
+    """
+    ranges = []
+    for name, (lo, lo_open) in PARAM_RANGES.items():
+        v = jnp.asarray(getattr(params, name))
+        ok = jnp.isfinite(v)
+        if lo is not None:
+            ok = ok & ((v > lo) if lo_open else (v >= lo))
+        ranges.append((name, jnp.all(ok)))
+    good = [ok for name, ok in ranges if name != "prior_mean"]
+    prior = [ok for name, ok in ranges if name == "prior_mean"]
+    return [
+        (functools.reduce(jnp.logical_and, good), Status.BAD_PARAMS),
+        (prior[0], Status.BAD_PRIOR),
+    ]
+
+
+def params_ok(params: GPISParams) -> jax.Array:
+    """bool scalar: every hyperparameter is in range (:func:`param_checks` all pass)."""
+    a, b = param_checks(params)
+    return a[0] & b[0]
+
+
+def all_passed(checks: list[tuple[jax.Array, Status]]) -> jax.Array:
+    """bool scalar: every ``(passed, status)`` check of a list passed (traceable)."""
+    return functools.reduce(jnp.logical_and, [passed for passed, _ in checks])
 
 
 def first_failure(*checks: tuple[jax.Array, Status]) -> jax.Array:
@@ -71,32 +130,48 @@ def require_room(state: GPISState, rows: int, where: str) -> None:
         raise GPISError(f"{where}: {STATUS_MESSAGES[Status.FULL]}", Status.FULL)
 
 
-def check_points(X: Any, dim: int | None, where: str, batch: bool) -> jax.Array:
+def check_points(
+    X: Any, dim: int | None, where: str, batch: bool, name: str = "points"
+) -> jax.Array:
     """Shape and dtype check of query or data points (works on tracers: shapes are static).
+
+    The one point check of the core: every public function that takes points calls it, so a
+    wrong shape raises the same clear error eagerly and at trace time inside ``jit``/``vmap``.
 
     Args:
         X: ``(d,)`` point (``batch=False``) or ``(k, d)`` points (``batch=True``).
         dim: required ``d``, or None for any.
         where: name of the calling function, for the message.
         batch: whether a batch of points is expected.
+        name: the argument's name, for the message.
 
     Returns:
         ``X`` as a JAX array (real dtype, not yet cast).
 
     Raises:
-        GPISError: for a wrong rank, ``d``, or a non-real dtype.
+        GPISError: for a wrong rank, ``d``, or a non-real dtype; the message names the
+            function, the argument, the expected and the given shape.
     """
     if not isinstance(X, jax.Array):
-        X = np.asarray(X)
+        try:
+            X = np.asarray(X)
+        except (TypeError, ValueError):
+            raise GPISError(f"{where}: {name} must be a real array, got {X!r}") from None
         if X.dtype.kind not in "fiu":
-            raise GPISError(f"{where}: points must be a real array, got dtype {X.dtype}")
+            raise GPISError(f"{where}: {name} must be a real array, got dtype {X.dtype}")
     X = jnp.asarray(X)
     want = 2 if batch else 1
     if X.ndim != want or (dim is not None and X.shape[-1] != dim):
-        shape = "(k, d)" if batch else "(d,)"
-        raise GPISError(f"{where}: points must have shape {shape} with d={dim}, got {X.shape}")
-    if not jnp.issubdtype(X.dtype, jnp.floating) and not jnp.issubdtype(X.dtype, jnp.integer):
-        raise GPISError(f"{where}: points must be a real array, got dtype {X.dtype}")
+        d = "d" if dim is None else str(dim)
+        shape = f"(k, {d})" if batch else f"({d},)"
+        hint = ""
+        if batch and X.ndim == 1:
+            hint = " (one point: pass x[None])"
+        elif not batch and X.ndim == 2:
+            hint = " (a batch: use jax.vmap over the points, or predict)"
+        raise GPISError(f"{where}: {name} must have shape {shape}, got {X.shape}{hint}")
+    if not (jnp.issubdtype(X.dtype, jnp.floating) or jnp.issubdtype(X.dtype, jnp.integer)):
+        raise GPISError(f"{where}: {name} must be a real array, got dtype {X.dtype}")
     return X
 
 
