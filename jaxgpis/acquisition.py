@@ -46,7 +46,8 @@ def normal_finding(n_desired) -> Acquisition:
     n_unit = n_np / np.linalg.norm(n_np)
 
     def acquisition(state: GPISState, x: jax.Array) -> jax.Array:
-        return jnp.dot(jnp.asarray(n_unit, state.dtype), gpis.normal(state, x))
+        # 0 where the normal is undefined (gpis.normal is NaN there), with a zero gradient
+        return jnp.dot(jnp.asarray(n_unit, state.dtype), gpis.normal_or_zero(state, x))
 
     return acquisition
 

@@ -123,7 +123,10 @@ def test_nan_data_in_fit():
         gp.fit(gp.GPISParams(), X, np.zeros(3))
 
 
-def test_normal_far_from_data_is_zero_not_nan():
+def test_normal_far_from_data_is_undefined_nan_or_zero():
+    # no data: the gradient vanishes, so the normal is undefined (NaN, documented) and
+    # normal_or_zero gives the zeros that the projecting consumers use
     s = gp.init(gp.GPISParams(), capacity=4)
     n = gp.normal(s, jnp.array([1.0, 2.0, 3.0]))
-    np.testing.assert_array_equal(np.asarray(n), 0.0)
+    assert np.all(np.isnan(np.asarray(n)))
+    np.testing.assert_array_equal(np.asarray(gp.gpis.normal_or_zero(s, jnp.ones(3))), 0.0)

@@ -62,17 +62,27 @@ from jaxgpis.gpis.predict import (
     mean_hessian,
     mean_with_weights,
     normal,
+    normal_or_zero,
+    normal_rtol,
     predict,
     prior_at,
     variance,
     variance_grad,
 )
-from jaxgpis.gpis.types import STATUS_MESSAGES, GPISError, GPISParams, GPISState, Status
+from jaxgpis.gpis.types import (
+    PARAM_RANGES,
+    STATUS_MESSAGES,
+    GPISError,
+    GPISParams,
+    GPISState,
+    Status,
+)
 from jaxgpis.gpis.update import add, add_many, append_block, remove, set_prior
 from jaxgpis.gpis.validate import first_failure, pivot_rtol
 from jaxgpis.kernels import Kernel, functional_covariance, get_kernel, kernel_vector
 
 __all__ = [
+    "PARAM_RANGES",
     "STATUS_MESSAGES",
     "Factorization",
     "GPISError",
@@ -107,6 +117,8 @@ __all__ = [
     "mean_with_weights",
     "noise_variance",
     "normal",
+    "normal_or_zero",
+    "normal_rtol",
     "pivot_rtol",
     "predict",
     "prior_at",

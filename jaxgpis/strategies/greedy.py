@@ -16,7 +16,7 @@ def projected_gradient(
 ) -> tuple[jax.Array, jax.Array]:
     """``(P_{n_F}(x) grad a(x), n_F(x))``: the acquisition gradient in the tangent plane."""
     g = jax.grad(acquisition, argnums=1)(state, x)
-    n = gpis.normal(state, x)
+    n = gpis.normal_or_zero(state, x)
     return tangent_projector(n) @ g, n
 
 
@@ -48,7 +48,7 @@ def greedy_direction(
         ``(3,)`` step; zeros if both the projected gradient and the fallback vanish.
     """
     g = jax.grad(acquisition, argnums=1)(state, x)
-    n = gpis.normal(state, x)
+    n = gpis.normal_or_zero(state, x)
     P = tangent_projector(n)
     pg = P @ g
     norm = jnp.linalg.norm(pg)

@@ -143,7 +143,7 @@ def greedy_reference(
     aligned with the normal, projected (eq. 15). Pure and jittable.
     """
     d = greedy_direction(state, p, acquisition, alpha, fallback=prev)
-    n = gpis.normal(state, p)
+    n = gpis.normal_or_zero(state, p)
     axis = jnp.eye(3, dtype=p.dtype)[jnp.argmin(jnp.abs(n))]
     d = jnp.where(safe_norm(d) > 0, d, tangent_projector(n) @ axis)
     return d / jnp.maximum(jnp.linalg.norm(d), 1e-12)
@@ -154,7 +154,7 @@ def path_reference(
 ) -> tuple[jax.Array, jax.Array]:
     """``(d, dist)``: unit direction towards ``waypoint`` in the estimated tangent plane at ``p``
     (eq. 15) and the tangential distance to it. Pure and jittable."""
-    n = gpis.normal(state, p)
+    n = gpis.normal_or_zero(state, p)
     delta = tangent_projector(n) @ (waypoint - p)
     dist = jnp.linalg.norm(delta)
     return delta / jnp.maximum(dist, 1e-12), dist
