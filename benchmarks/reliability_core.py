@@ -386,10 +386,44 @@ for _dt in (np.float64, np.float32):
             case("conditioning")(_c)
 
 
+def normal_timing(n=1000, cap=1024, m=1000, repeats=5):
+    """Median seconds of ``vmap(normal)`` over ``m`` points at ``n`` data, against the former
+    normal (``mean_grad`` normalised, no threshold), float64, jitted, compile excluded."""
+    import time
+
+    from jaxgpis.gpis import predict as P
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(n, 3))
+    X = 0.25 * X / np.linalg.norm(X, axis=1, keepdims=True)
+    s = gp.fit(gp.GPISParams(), X, np.zeros(n), capacity=cap)
+    Q = jnp.asarray(0.3 * rng.uniform(-1, 1, (m, 3)))
+
+    def former(state, x):
+        g = P.mean_grad(state, x)
+        n2 = jnp.dot(g, g)
+        ok = n2 > jnp.finfo(g.dtype).tiny
+        return jnp.where(ok, g * jax.lax.rsqrt(jnp.where(ok, n2, 1.0)), 0.0)
+
+    out = {}
+    for name, f in (("normal", gp.normal), ("former_normal", former)):
+        fj = jax.jit(jax.vmap(f, in_axes=(None, 0)))
+        fj(s, Q).block_until_ready()
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fj(s, Q).block_until_ready()
+            ts.append(time.perf_counter() - t)
+        out[name] = float(np.median(ts))
+    out.update(n=n, capacity=cap, points=m, repeats=repeats, load_avg=os.getloadavg())
+    return out
+
+
 def main(argv=None):
     global S
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="benchmarks/results/reliability_core.json")
+    ap.add_argument("--no-timing", action="store_true", help="skip the normal() timing")
     args = ap.parse_args(argv)
     S = _sphere_state()
     rows = []
@@ -403,6 +437,13 @@ def main(argv=None):
         print(f"{'held' if held else 'NOT HELD':9s} {cls:13s} {name:48s} {detail}", flush=True)
     n_held = sum(r["held"] for r in rows)
     print(f"\n{n_held}/{len(rows)} held")
+    timing = None
+    if not args.no_timing and hasattr(gp.gpis, "normal_rtol"):
+        timing = normal_timing()
+        print(
+            f"normal of {timing['points']} points at n = {timing['n']}: "
+            f"{1e3 * timing['normal']:.1f} ms (former {1e3 * timing['former_normal']:.1f} ms)"
+        )
     out = dict(
         benchmark="reliability_core",
         jaxgpis=gp.__file__,
@@ -411,6 +452,7 @@ def main(argv=None):
         jax=jax.__version__,
         held=n_held,
         total=len(rows),
+        normal_timing=timing,
         cases=rows,
     )
     if args.out:

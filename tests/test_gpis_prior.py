@@ -272,7 +272,8 @@ def test_prior_none_is_the_default_and_keeps_the_pytree():
     tree_equal(gp.fit(gp.GPISParams(), X, y, prior=None), s)
     # None is an empty subtree: the leaves are those of the paper's model
     assert len(jax.tree.leaves(s)) == len(jax.tree.leaves(s._replace(prior=None)))
-    assert gp.Status.BAD_PRIOR == max(gp.Status)
+    # new status codes are appended: the existing ones keep their numbers
+    assert [int(c) for c in gp.Status][:6] == [0, 1, 2, 3, 4, 5] and gp.Status.BAD_PRIOR == 5
 
 
 def test_mesh_with_few_points_is_the_priors_zero_set():

@@ -57,12 +57,13 @@ def pivot_rtol(dtype) -> float:
     with the factor's conditioning (about ``eps sqrt(G_ii / min d^2)`` relative); at
     ``eps^(2/3)`` that error stays below the pivot itself, so an accepted pivot is a real one.
     Below it (``100 eps`` before) a pivot could be pure round-off and be accepted: with noise
-    ``1e-8`` and near-duplicate points the condition number reached ``~1e16`` and the mean was
-    wrong by up to ``5e-3`` in float64 with status OK. With this tolerance the mean of an
-    accepted model is accurate to about ``eps^(1/3)`` of the targets' scale (measured: ``3e-5``
-    in float64, ``4e-3`` in float32 over 120 random ill-conditioned models against an
-    ``mpmath`` reference; ``benchmarks/results/reliability_core.json``, docs/architecture.md).
-    The noise floor ``noise^2 / G_ii`` of the paper's model (``0.09 / 5``) is far above it.
+    ``1e-8`` and near-duplicate points the condition number reached ``~1e16`` and the mean of
+    models built by ``add`` was wrong by up to ``3e-2`` in float64 with status OK. With this
+    tolerance the mean of an accepted model is accurate to about ``eps^(1/3)`` of the targets'
+    scale (measured at most ``3e-5`` in float64 and ``4e-3`` in float32 over 40 random
+    ill-conditioned models, by ``fit`` and by ``add``, against an ``mpmath`` reference:
+    ``benchmarks/conditioning_sweep.py``, ``docs/core_reliability.md``). The noise floor
+    ``noise^2 / G_ii`` of the paper's model (``0.09 / 5``) is far above it.
     """
     return float(jnp.finfo(dtype).eps) ** (2.0 / 3.0)
 
