@@ -10,6 +10,32 @@ import os
 # is imported; an explicit setting in the environment wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+
+def _share_compilations() -> None:
+    """One persistent XLA compilation cache for the whole test run.
+
+    Many test files compile the same programs (an exploration of the box, the rollout of a
+    scene, the CLI's subprocesses): with a cache directory shared by the pytest-xdist workers
+    and every subprocess they start, each program is compiled once per run. The directory is
+    new for every run (made by the first process, inherited through the environment, removed
+    at the end), so no entry outlives the jax/jaxlib that wrote it. ``JAXGPIS_TEST_JIT_CACHE=0``
+    turns it off.
+    """
+    if os.environ.get("JAXGPIS_TEST_JIT_CACHE", "1") == "0":
+        return
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        import tempfile
+
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxgpis-jit-cache-")
+        os.environ["JAXGPIS_TEST_JIT_CACHE_OWNER"] = str(os.getpid())
+    # cache every program that took more than 0.2 s to compile (the default, 1 s, would miss
+    # most of the suite's small programs; smaller ones cost more to store than to rebuild)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+
+_share_compilations()
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -56,3 +82,11 @@ def run(scene, cfg):
     from jaxgpis.sim.physics.mjx_loop import rollout
 
     return jax.tree.map(np.asarray, rollout(scene, cfg, jax.random.key(1)))
+
+
+def pytest_unconfigure(config):
+    """Remove the run's compilation cache (only the process that made it does)."""
+    if os.environ.get("JAXGPIS_TEST_JIT_CACHE_OWNER") == str(os.getpid()):
+        import shutil
+
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
