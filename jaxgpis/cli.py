@@ -1,10 +1,13 @@
-"""Command line: ``jaxgpis explore OBJECT``, ``report OUT``, ``scene OBJECT``, ``demo``, ``sphere``.
+"""Command line: ``jaxgpis explore OBJECT``, ``report OUT``, ``scene OBJECT``,
+``replay SCENE QPOS``, ``demo``, ``sphere``.
 
-``explore`` runs strategies x seeds on any object and writes the learned surfaces (PLY with
-per-vertex variance colours, OBJ), the paths, Fig. 3e/3f, a summary JSON and a CSV history.
-Each finished run is appended to ``OUT/runs.jsonl`` as it completes, so ``--resume`` continues
-a killed run. ``report`` turns such a folder into one self-contained HTML page and ``scene``
-writes the MuJoCo scene of an object. Also runnable as ``python -m jaxgpis.cli``.
+``explore`` runs strategies x seeds on any object, in the idealised simulator or in MuJoCo
+(``--physics mjx|c``), and writes the learned surfaces (PLY with per-vertex variance colours,
+OBJ), the paths, Fig. 3e/3f, a summary JSON and a CSV history; physics runs also write the scene
+and each run's joint trajectory, which ``replay`` plays in the MuJoCo viewer (or checks
+headless). Each finished run is appended to ``OUT/runs.jsonl`` as it completes, so ``--resume``
+continues a killed run. ``report`` turns such a folder into one self-contained HTML page and
+``scene`` writes the MuJoCo scene of an object. Also runnable as ``python -m jaxgpis.cli``.
 
 Bad arguments are argparse errors (exit status 2, a message naming the argument), found before
 anything is computed; the output folder is checked for writing first.
@@ -220,23 +223,22 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    if args.physics != "ideal":
-        ap.error(
-            f"argument --physics: {args.physics!r} is not yet wired into `jaxgpis explore`; "
-            "use --physics ideal (the physics loops run from Python: jaxgpis.sim.rollout)"
-        )
+    physics = _check_physics(ap, args) if args.physics != "ideal" else None
     try:
         shape, tag = parse_object(args.object)
     except ValueError as e:
         ap.error(f"argument OBJECT: {e}")
     over = _explore_config(ap, args)
     _require_out(ap, args.out)
+    strategies, seeds = tuple(args.strategies or STRATEGIES), tuple(range(args.seeds))
+    if physics is not None:
+        strategies = tuple(args.strategies or physics.SLIDING_STRATEGIES)
+        explore_fn, write_trajectory, replay_hint = _physics_runs(ap, args, shape, tag, seeds)
     settings = _settings(args, tag, over)
     records = _prepare_out(ap, args, settings)
 
     from jaxgpis import experiments
 
-    strategies, seeds = tuple(args.strategies or STRATEGIES), tuple(range(args.seeds))
     runs_dir = args.out / "runs"
     done = experiments.finished_runs(records, runs_dir)
     done = {k: v for k, v in done.items() if k[0] in strategies and k[1] in seeds}
@@ -247,14 +249,27 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
     _log(f"exploring {args.object} with {', '.join(strategies)}; {args.budget} m", args.quiet)
 
     def finished(strat, seed, result):
+        if physics is not None:  # the trajectory first: a logged run always has its file
+            write_trajectory(strat, seed)
         append_jsonl(args.out / RUN_LOG, experiments.save_run(result, runs_dir, seed))
         bar.step(f"{strat}, seed {seed}: {result.status}")
 
     t0 = time.perf_counter()
     results = experiments.compare(
-        shape, strategies, args.budget, seeds, not args.quiet, done, finished, **over
+        shape,
+        strategies,
+        args.budget,
+        seeds,
+        not args.quiet,
+        done,
+        finished,
+        explore_fn=explore_fn if physics is not None else None,
+        **over,
     )
-    travels = [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t < args.budget] + [args.budget]
+    end = args.budget
+    if physics is not None:  # a physics run may slide less than its budget
+        end = min([args.budget] + [float(r.travel[-1]) for r in results.values() if len(r.travel)])
+    travels = [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t < end - 1e-9] + [end]
     extra = {"settings": settings, "runs": experiments.final_rows(results)}
     info = experiments.write_outputs(results, args.out, shape, tag, extra, travels)
     info["files"] += experiments.write_surfaces(results, args.out, tag, shape)
@@ -264,7 +279,68 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
         f"{args.out} (see `jaxgpis report {args.out}`)",
         args.quiet,
     )
+    if physics is not None:
+        _log(f"replay a run in MuJoCo: {replay_hint(strategies[0], seeds[0])}", args.quiet)
     return info
+
+
+def _check_physics(ap: argparse.ArgumentParser, args):
+    """The physics module for ``--physics mjx|c``, after refusing what the loops cannot do."""
+    try:
+        from jaxgpis.sim.physics import explore as physics
+    except ImportError as e:
+        ap.error(
+            f"argument --physics: the physics loops need MuJoCo: pip install 'jaxgpis[sim]' ({e})"
+        )
+    bad = [s for s in args.strategies or () if s not in physics.SLIDING_STRATEGIES]
+    if bad:
+        ap.error(
+            f"argument --strategies: {', '.join(bad)} cannot run with --physics {args.physics} "
+            f"(touch probing needs lift-off, which the sliding controller does not do): use "
+            f"{', '.join(physics.SLIDING_STRATEGIES)}, or --physics ideal"
+        )
+    if args.model not in (None, "paper"):
+        ap.error(f"argument --model: --physics {args.physics} runs the paper's model only")
+    if args.normals != "none":
+        ap.error(f"argument --normals: --physics {args.physics} records no normals")
+    return physics
+
+
+def _physics_runs(ap: argparse.ArgumentParser, args, shape, tag: str, seeds: tuple):
+    """(explore_fn for ``experiments.compare``, a writer of a finished run's qpos trajectory,
+    the replay command of a run); writes the scene to ``OUT/<tag>_scene.xml``."""
+    from jaxgpis import replay
+    from jaxgpis.sim.physics.explore import explore_physics, run_duration
+    from jaxgpis.sim.physics.scene import make_scene
+
+    try:
+        scene = make_scene(shape)
+    except ValueError as e:
+        ap.error(f"argument OBJECT: no MuJoCo scene for it ({e})")
+    duration = run_duration(scene, args.budget, seeds)  # one duration: one compiled program
+    args.out.mkdir(parents=True, exist_ok=True)
+    scene_file = atomic_write(args.out / f"{tag}_scene.xml", scene.xml)
+    trajectories = {}
+
+    def explore_fn(shape, strategy, budget, key, start_direction=None, progress=False, **cfg):
+        del start_direction  # the physics seeds aim from the probe's home (seed_direction)
+        run = explore_physics(
+            shape, strategy, budget, key, loop=args.physics, scene=scene, duration=duration,
+            progress=progress, **cfg,
+        )  # fmt: skip
+        trajectories[strategy, key] = run.trajectory
+        return run.result
+
+    def qpos_file(strategy, seed) -> Path:
+        return args.out / f"{tag}_{strategy}_seed{seed}_qpos.csv"
+
+    def write_trajectory(strategy, seed):
+        replay.write_qpos(qpos_file(strategy, seed), trajectories.pop((strategy, seed)))
+
+    def hint(strategy, seed) -> str:
+        return f"jaxgpis replay {scene_file} {qpos_file(strategy, seed)}"
+
+    return explore_fn, write_trajectory, hint
 
 
 # ---------------------------------------------------------------------------------------------
@@ -307,6 +383,40 @@ def run_report(ap: argparse.ArgumentParser, args) -> Path:
         ap.error(str(e))
     _log(f"wrote {path}", args.quiet)
     return path
+
+
+def run_replay(ap: argparse.ArgumentParser, args) -> dict | None:
+    """The ``replay`` subcommand: the viewer where a display exists, else (or with ``--check``)
+    a headless pass of ``mj_forward`` through the trajectory with a printed summary."""
+    try:
+        from jaxgpis import replay
+    except ImportError as e:
+        ap.error(f"replay needs MuJoCo: pip install 'jaxgpis[sim]' ({e})")
+    try:
+        traj = replay.read_qpos(args.qpos)
+    except FileFormatError as e:
+        ap.error(f"argument QPOS: {e}")
+    if not Path(args.scene).is_file():
+        ap.error(f"argument SCENE: no such file {args.scene}")
+    check = args.check
+    if not check and not replay.has_display():
+        _log("no display: checking the trajectory headless instead (--check)", args.quiet)
+        check = True
+    try:
+        if not check:
+            replay.view(args.scene, traj, speed=args.speed, loop=args.loop)
+            return None
+        s = replay.check(args.scene, traj)
+    except FileFormatError as e:
+        ap.error(str(e))
+    print(
+        f"[jaxgpis] replayed {s['frames']} frames ({s['duration_s']:.2f} s, nq = {s['nq']}) of "
+        f"{args.scene}: tip path {s['tip_path_m']:.3f} m, {s['touch_frames']} frames touching "
+        f"(within 1 mm), deepest penetration {1000 * s['max_penetration_m']:.2f} mm, "
+        f"{s['out_of_range_frames']} frames outside the joint ranges",
+        flush=True,
+    )
+    return s
 
 
 def demo_sphere(out: Path, n: int = 400, resolution: int = 64, seed: int = 0) -> dict:
@@ -399,7 +509,8 @@ def explore_box(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``jaxgpis`` argument parser (subcommands explore, report, scene, demo, sphere)."""
+    """The ``jaxgpis`` argument parser (subcommands explore, report, scene, replay, demo,
+    sphere)."""
     ap = argparse.ArgumentParser(
         prog="jaxgpis", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -416,7 +527,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--budget", type=positive_float, default=2.0, help="travel per run (m)")
     e.add_argument("--seeds", type=positive_int, default=1, help="number of seeds")
     e.add_argument("--normals", choices=("none", "tangent", "gradient"), default="none")
-    e.add_argument("--physics", choices=PHYSICS, default="ideal", help="simulator (ideal)")
+    e.add_argument(
+        "--physics",
+        choices=PHYSICS,
+        default="ideal",
+        help="simulator: ideal (default), mjx or c (MuJoCo: the probe slides under the paper's "
+        "controller; sliding strategies only; a run lasts about budget / 0.1 m/s x 1.5)",
+    )
     e.add_argument("--resolution", type=resolution, default=None, help="mesh cells per axis")
     e.add_argument("--checkpoint", type=positive_float, default=0.25, help="metric spacing (m)")
     e.add_argument("--out", type=Path, default=Path("out"), help="output folder")
@@ -435,6 +552,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--robot", choices=("probe", "arm"), default="probe")
     s.add_argument("-o", "--output", default="scene.xml", help="MJCF file (default scene.xml)")
     s.add_argument("--quiet", **quiet)
+
+    rp = sub.add_parser("replay", help="replay a physics run's qpos trajectory in MuJoCo")
+    rp.set_defaults(parser=rp)
+    rp.add_argument("scene", metavar="SCENE", help="the run's scene, OUT/<tag>_scene.xml")
+    rp.add_argument(
+        "qpos", metavar="QPOS", help="its trajectory, OUT/<tag>_<strategy>_seed<k>_qpos.csv"
+    )
+    rp.add_argument("--check", action="store_true", help="no viewer: step it headless, summarise")
+    rp.add_argument("--speed", type=positive_float, default=1.0, help="x real time (1)")
+    rp.add_argument("--loop", action="store_true", help="restart at the end (viewer)")
+    rp.add_argument("--quiet", **quiet)
 
     d = sub.add_parser("demo", help="the main job: explore the box with every strategy")
     d.set_defaults(parser=d)
@@ -459,6 +587,8 @@ def main(argv: list[str] | None = None) -> int:
         run_report(ap, args)
     elif args.cmd == "scene":
         run_scene(ap, args)
+    elif args.cmd == "replay":
+        run_replay(ap, args)
     elif args.cmd == "demo":
         _require_out(ap, args.out)
         explore_box(args.out, args.budget, tuple(range(args.seeds)), args.strategies, args.quiet)

@@ -47,6 +47,7 @@ def compare(
     progress: bool = True,
     done: dict[tuple[str, int], ExploreResult] | None = None,
     callback: Callable[[str, int, ExploreResult], None] | None = None,
+    explore_fn: Callable[..., ExploreResult] | None = None,
     **config,
 ) -> dict[tuple[str, int], ExploreResult]:
     """Run every strategy for every seed (same start direction per seed for all strategies).
@@ -61,6 +62,9 @@ def compare(
             again and are returned as given.
         callback: ``f(strategy, seed, result)`` called as each new run finishes (e.g. to log
             it to disk).
+        explore_fn: the simulator, called like :func:`~jaxgpis.sim.kinematic.explore`
+            (``shape, strategy, budget=, key=, start_direction=, progress=, **config``); default
+            the idealised one (the CLI passes a physics loop here).
         **config: :class:`~jaxgpis.sim.kinematic.ExploreConfig` fields.
 
     Returns:
@@ -80,7 +84,7 @@ def compare(
                     flush=True,
                 )
             t = time.perf_counter()
-            out[strat, seed] = explore(
+            out[strat, seed] = (explore_fn or explore)(
                 shape,
                 strat,
                 budget=budget,
@@ -327,7 +331,7 @@ def format_table(rows: list[dict]) -> str:
         lines = [f"{'strategy':>14} {'travel':>6} {'U':>10} {'Hausdorff (m)':>14}"]
         for r in rows:
             lines.append(
-                f"{r['strategy']:>14} {r['travel']:6.1f} {r['U_median']:10.4f} "
+                f"{r['strategy']:>14} {r['travel']:6.2f} {r['U_median']:10.4f} "
                 f"{r['H_median']:14.4f}"
             )
         return "\n".join(lines)
@@ -337,7 +341,7 @@ def format_table(rows: list[dict]) -> str:
     ]
     for r in rows:
         lines.append(
-            f"{r['strategy']:>14} {r['travel']:6.1f} "
+            f"{r['strategy']:>14} {r['travel']:6.2f} "
             f"{r['U_median']:10.4f} [{r['U_min']:.4f}, {r['U_max']:.4f}]"
             f"{r['H_median']:14.4f} [{r['H_min']:.4f}, {r['H_max']:.4f}]"
         )

@@ -109,7 +109,10 @@ BAD = [
     (["explore", "sphere:abc"], "dimensions must be numbers"),
     (["explore", "torus:0.1,0.2"], "minor_radius"),
     (["explore", "missing.stl"], "no such mesh file"),
-    (["explore", "sphere", "--physics", "mjx"], "not yet wired"),
+    (["explore", "sphere", "--physics", "c", "--strategies", "random_probe"], "lift-off"),
+    (["explore", "sphere", "--physics", "mjx", "--model", "prior"], "argument --model"),
+    (["explore", "sphere", "--physics", "c", "--normals", "tangent"], "argument --normals"),
+    (["explore", "sphere", "--physics", "euler"], "argument --physics"),
     (["demo", "--seeds", "0"], "argument --seeds"),
     (["demo", "--budget", "-1"], "argument --budget"),
     (["demo", "--strategies", "nope"], "argument --strategies"),
@@ -386,3 +389,91 @@ def test_report_renders_in_headless_chromium(explored, tmp_path):
     r, g, b = (img[..., k].astype(int) for k in range(3))
     shaded = ((r - b > 60) | (b - r > 60)).mean()  # the variance colour scale (red/blue)
     assert len(colors) > 500 and shaded > 0.02, (len(colors), shaded)
+
+
+# --------------------------------------------------------------------------------------------
+# --physics mjx|c: the same outputs, the scene and each run's qpos trajectory, and its replay
+
+PHYSICS = ["explore", "sphere:0.15", "--strategies", "greedy", "--budget", "0.15"]
+PHYSICS += ["--resolution", "16", "--checkpoint", "0.1", "--quiet"]
+TIP_RADIUS = 0.01  # make_scene's default
+
+
+def _check_physics_folder(out: Path, loop: str):
+    """The files of a physics explore run, checked against the sphere's geometry."""
+    from jaxgpis import replay
+
+    mujoco = pytest.importorskip("mujoco")
+    summary = read_json(out / "sphere_summary.json")
+    assert summary["settings"]["physics"] == loop
+    (run,) = summary["runs"]
+    assert run["status"] == "ok" and run["travel"] >= 0.15 - 1e-9, run
+    ply = pytest.importorskip("trimesh").load(out / "sphere_greedy_surface.ply", process=False)
+    assert len(np.unique(np.asarray(ply.visual.vertex_colors)[:, :3], axis=0)) > 10
+    # the sensed contacts lie on the true sphere (radius 0.15; sensing is the tip centre minus
+    # the tip radius along the contact normal)
+    with (out / "sphere_greedy_path.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    P = np.array([[float(r[k]) for k in "xyz"] for r in rows if r["kind"] == "contact"])
+    assert len(P) >= 3 and np.abs(np.linalg.norm(P, axis=1) - 0.15).max() < 2e-3
+    # the trajectory: the probe's slide joints are its tip centre, which slides on the sphere
+    # at radius + tip radius once in contact
+    scene = out / "sphere_scene.xml"
+    m = mujoco.MjModel.from_xml_path(str(scene))
+    traj = replay.read_qpos(out / "sphere_greedy_seed0_qpos.csv")
+    assert traj.qpos.shape[1] == m.nq == 6 and traj.names[:3] == ("probe_x", "probe_y", "probe_z")
+    np.testing.assert_allclose(np.diff(traj.t), 0.01, atol=1e-9)
+    r = np.linalg.norm(traj.qpos[:, :3], axis=1)
+    last = r[traj.t > traj.t[-1] - 0.5]
+    assert np.abs(last - (0.15 + TIP_RADIUS)).max() < 1e-3, (last.min(), last.max())
+    s = replay.check(scene, traj)
+    path = np.linalg.norm(np.diff(traj.qpos[:, :3], axis=0), axis=1).sum()
+    assert s["frames"] == len(traj.t) and s["out_of_range_frames"] == 0
+    assert s["tip_path_m"] == pytest.approx(path, rel=1e-6) and path > run["travel"]
+    assert s["touch_frames"] >= 50 and s["max_penetration_m"] < 5e-3  # max_penetration bound
+    return traj
+
+
+def test_explore_physics_c_writes_the_run_and_its_replay(tmp_path, capsys):
+    """One C MuJoCo run (greedy, 0.15 m) through the CLI; replay --check and its errors."""
+    pytest.importorskip("mujoco")
+    out = tmp_path / "c"
+    assert main([*PHYSICS, "--physics", "c", "--out", str(out)]) == 0
+    _check_physics_folder(out, "c")
+    scene, qpos = out / "sphere_scene.xml", out / "sphere_greedy_seed0_qpos.csv"
+    capsys.readouterr()
+    assert main(["replay", str(scene), str(qpos), "--check"]) == 0
+    assert "frames touching" in capsys.readouterr().out
+    # no display: the viewer falls back to the headless check
+    os.environ.pop("DISPLAY", None), os.environ.pop("WAYLAND_DISPLAY", None)
+    assert main(["replay", str(scene), str(qpos)]) == 0
+    assert "no display" in capsys.readouterr().out
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,a\n0.0,nope\n")
+    other = tmp_path / "one_hinge.xml"  # nq = 1
+    other.write_text(
+        '<mujoco><worldbody><body><joint type="hinge"/><geom size="0.1"/></body></worldbody>'
+        "</mujoco>"
+    )
+    for argv, message in (
+        ([str(scene), str(bad), "--check"], "argument QPOS"),
+        ([str(tmp_path / "none.xml"), str(qpos)], "argument SCENE"),
+        ([str(other), str(qpos), "--check"], "nq = 1"),
+    ):
+        with pytest.raises(SystemExit) as e:
+            main(["replay", *argv])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_explore_physics_mjx_matches_the_c_loop(tmp_path):
+    """The same run in MJX (compiles the segment program: ~25-75 s on 2 cores) writes the same
+    files, and its trajectory follows the C loop's over the first second of contact."""
+    pytest.importorskip("mujoco.mjx")
+    runs = {}
+    for loop in ("mjx", "c"):
+        assert main([*PHYSICS, "--physics", loop, "--out", str(tmp_path / loop)]) == 0
+        runs[loop] = _check_physics_folder(tmp_path / loop, loop)
+    a, b = runs["mjx"].qpos, runs["c"].qpos
+    n = min(len(a), len(b), 400)
+    assert np.abs(a[:n, :3] - b[:n, :3]).max() < 1e-3
