@@ -1,0 +1,460 @@
+"""Regenerate every benchmark table of the README from the committed ``benchmarks/results/*.json``.
+
+Each table sits between two marker comments in ``README.md``::
+
+    <!-- report.py:begin NAME -->
+    ... generated: the table and a line with the settings that produced it ...
+    <!-- report.py:end NAME -->
+
+and is rebuilt from its results file only (NAME is a key of :data:`SECTIONS`), with the settings
+the file records (checkpoints, seeds, resolution, dtype, machine, load average). Everything
+outside the markers is left alone. Run::
+
+    python benchmarks/report.py            # rewrite the README's tables in place
+    python benchmarks/report.py --check    # exit 1 (and print a diff) if they differ
+    python benchmarks/report.py --print exploration   # one section to stdout
+
+Needs only the standard library (no jax): the default test suite runs ``--check``
+(``tests/test_benchmark_report.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import json
+import math
+import os
+import re
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+RESULTS = HERE / "results"
+README = ROOT / "README.md"
+MARKER = re.compile(
+    r"(<!-- report\.py:begin (?P<name>[a-z_]+) -->\n)(?P<body>.*?)"
+    r"(<!-- report\.py:end (?P=name) -->)",
+    re.S,
+)
+
+
+# ----------------------------------------------------------------------------------------------
+# formatting
+
+
+def seconds(t: float | None) -> str:
+    """A duration with 3 significant digits: ``0.256 ms``, ``13.7 ms``, ``216 ms``, ``1.31 s``."""
+    if t is None or not math.isfinite(t):
+        return "-"
+    return f"{1000 * t:.3g} ms" if t < 0.9995 else f"{t:.3g} s"
+
+
+def num(v: float | None, fmt: str = "{:.2f}") -> str:
+    return "-" if v is None or not math.isfinite(v) else fmt.format(v)
+
+
+def med_range(med, lo, hi, n: int, fmt: str) -> str:
+    """``median [min, max]`` (just the median for a single run)."""
+    if med is None:
+        return "-"
+    if n > 1:
+        return f"{fmt.format(med)} [{fmt.format(lo)}, {fmt.format(hi)}]"
+    return fmt.format(med)
+
+
+def table(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def interp(xs: list, ys: list, x: float) -> float | None:
+    """``ys`` at ``x`` by linear interpolation (None outside the range or at a missing value)."""
+    pts = [(a, b) for a, b in zip(xs, ys, strict=True) if b is not None]
+    if not pts or x < pts[0][0] - 0.05 or x > pts[-1][0] + 0.05:
+        return None
+    for (x0, y0), (x1, y1) in zip(pts, pts[1:], strict=False):
+        if x0 <= x <= x1:
+            return y0 + (y1 - y0) * (x - x0) / (x1 - x0) if x1 > x0 else y1
+    return pts[0][1] if x < pts[0][0] else pts[-1][1]
+
+
+def _load(v) -> str:
+    return "-" if v is None else f"{v:.1f}"
+
+
+def settings_line(data: dict, file: str, what: str) -> str:
+    """The italic line under a table: source file, date, what was run, machine and load."""
+    m = data.get("machine", {})
+    cpus = m.get("cpu_count", m.get("cpus"))
+    model = m.get("cpu_model")
+    machine = f"{cpus} CPUs" + (f" ({model})" if model else "")
+    machine += f", jax {m['jax']}" if "jax" in m else ""
+    start = data.get("load_average_start") or m.get("loadavg")
+    end = data.get("load_average_end")
+    load = f"load average {_load(start[0])} at the start" if start else "load not recorded"
+    if end:
+        load += f", {_load(end[0])} at the end"
+    date = data.get("started_utc", "")[:10]
+    src = f"`benchmarks/results/{file}`" + (f" ({date})" if date else "")
+    return f"*{src}: {what}; {machine}; {load}.*"
+
+
+# ----------------------------------------------------------------------------------------------
+# sections
+
+
+def shapes(res: dict) -> str:
+    """Shape accuracy (``benchmarks/shapes.py``): per object, strategy and model, Hausdorff (% of
+    the bounding-box diagonal) at the checkpoints, Chamfer and U at the last, travel to 5 %."""
+    data = res["shapes.json"]
+    st = data["settings"]
+    cps = st["checkpoints_m"]
+    by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
+
+    def cell(s, fmt="{:.1f}"):
+        return med_range(s["median"], s["min"], s["max"], s["n"], fmt)
+
+    head = ["object", "strategy", "model"] + [f"H % at {t:g} m" for t in cps]
+    head += [f"C % at {cps[-1]:g} m", f"U at {cps[-1]:g} m", "travel to H <= 5 %"]
+    rows = []
+    for obj in st["objects"]:
+        for strat in st["strategies"]:
+            for model in st["models"]:
+                if (obj, strat, model, cps[-1]) not in by:
+                    continue
+                last = by[obj, strat, model, cps[-1]]
+                reach = by[obj, strat, model, None]["travel_to_5pct_median_m"]
+                rows.append(
+                    [obj, strat, model]
+                    + [cell(by[obj, strat, model, t]["hausdorff_pct"]) for t in cps]
+                    + [cell(last["chamfer_pct"], "{:.2f}"), cell(last["uncertainty"], "{:.2f}")]
+                    + ["not reached" if reach is None else f"{reach:g} m"]
+                )
+    missing = data.get("missing_runs", [])
+    what = (
+        f"{len(st['objects'])} objects x {len(st['strategies'])} strategies x "
+        f"{len(st['models'])} models x {st['seeds']} seeds, {st['budget_m']:g} m, checkpoints "
+        f"{', '.join(f'{t:g}' for t in cps)} m, metric meshes at {st['mesh_resolution']} cells "
+        f"per axis, {st['hausdorff_samples']} surface samples, {st['dtype']}, "
+        f"{st['simulator']}; median [min, max] over the seeds; {len(missing)} runs missing"
+    )
+    return table(head, rows) + "\n\n" + settings_line(data, "shapes.json", what)
+
+
+def update_latency(res: dict) -> str:
+    """GPIS core (``benchmarks/update_latency.py``): add vs the SciPy triangular-solve floor,
+    refactorisation, add_many, remove; both dtypes; then the benchmark's own targets."""
+    data = res["update_latency.json"]
+    cfg, r = data["config"], data["results"]
+    rows = []
+    for u in r["updates"]:
+        add, floor = u["add"]["timing"]["median"], u["scipy_solve"]["timing"]["median"]
+        rows.append(
+            [
+                u["dtype"], str(u["n"]), str(u["capacity"]), seconds(add), seconds(floor),
+                f"{add / floor:.1f}x", seconds(u["fit"]["timing"]["median"]),
+                seconds(u["add_many"]["timing"]["median"]),
+                seconds(u["remove_oldest"]["timing"]["median"]),
+            ]
+        )  # fmt: skip
+    head = ["dtype", "n", "capacity", "add", "SciPy solve (floor)", "add / floor"]
+    head += ["refactorise", f"add_many({cfg['k_many']})", "remove(0)"]
+    big = [
+        f"n = {b['n']} at capacity {b['capacity']}: {seconds(b['timing']['median'])} ({b['dtype']})"
+        for b in r.get("add_big_capacity", [])
+    ]
+    targets = [
+        f"{k}: {v['value']:.3g} (target {v['target']}, {v['result']})"
+        for k, v in r.get("targets", {}).items()
+        if v["result"] != "info" and "extract_mesh" not in k
+    ]
+    what = (
+        f"median of {cfg['repeats']} repeats ({cfg['R']} chained adds), sizes "
+        f"{', '.join(map(str, cfg['sizes']))}, points on a sphere of radius {cfg['radius']:g}"
+    )
+    out = table(head, rows) + "\n\n"
+    out += "`add` on an oversized buffer: " + "; ".join(big) + ".\n"
+    out += "Targets: " + "; ".join(targets) + ".\n\n"
+    return out + settings_line(data, "update_latency.json", what)
+
+
+def extract_mesh(res: dict) -> str:
+    """``extract_mesh`` times (``benchmarks/update_latency.py``): geometry only and with the
+    vertex variance, at 64 and 128 cells per axis; the breakdown at n = 2000."""
+    data = res["update_latency.json"]
+    r = data["results"]
+    rows = []
+    for m in r["mesh"]:
+        if m["n"] not in (1024, 2000, 4096):
+            continue
+        cell = lambda k, m=m: seconds((m.get(k) or {}).get("timing", {}).get("median"))  # noqa: E731
+        rows.append(
+            [m["dtype"], str(m["n"]), str(m["res64_geometry"]["vertices"])]
+            + [cell(k) for k in ("res64_geometry", "res64_variance")]
+            + [cell(k) for k in ("res128_geometry", "res128_variance")]
+        )
+    head = ["dtype", "n", "vertices (64)", "64: geometry", "64: + variance"]
+    head += ["128: geometry", "128: + variance"]
+    parts = []
+    for b in r.get("mesh_breakdown", []):
+        parts.append(
+            f"{b['dtype']}: grid {seconds(b['evaluate_grid']['median'])}, marching cubes "
+            f"{seconds(b['marching_cubes']['median'])}, vertex normals "
+            f"{seconds(b['evaluate_normals']['median'])}, vertex variance "
+            f"{seconds(b['evaluate_variance']['median'])}"
+        )
+    targets = [
+        f"{k}: {v['value']:.3g} s (target {v['target']}, {v['result']})"
+        for k, v in r.get("targets", {}).items()
+        if "extract_mesh" in k
+    ]
+    out = table(head, rows) + "\n\n"
+    out += f"Breakdown at n = 2000, resolution 64 ({r['mesh_breakdown'][0]['vertices']} "
+    out += "vertices): " + "; ".join(parts) + ".\n"
+    out += "Targets: " + "; ".join(targets) + ".\n\n"
+    what = "median of up to 3 calls after a first one, points on a sphere, bounds +-0.4 m"
+    return out + settings_line(data, "update_latency.json", what)
+
+
+LABELS = {
+    "greedy": "greedy (eq. 28)",
+    "global": "global (eq. 29)",
+    "random_probe": "random touch probing",
+    "active_probe": "active touch probing",
+    "greedy_global": "greedy + global re-targeting (ours)",
+}
+
+
+def exploration(res: dict) -> str:
+    """Strategy comparison (``benchmarks/exploration.py``): U and Hausdorff at each travel,
+    median [min, max] over the seeds."""
+    data = res["exploration.json"]
+    comp = data["results"]["comparison"]
+    out = []
+    for shape, c in comp.items():
+        travels = sorted({r["travel"] for r in c["table"]})
+        strategies = list(dict.fromkeys(r["strategy"] for r in c["table"]))
+        by = {(r["strategy"], r["travel"]): r for r in c["table"]}
+        seeds = max(r["seeds"] for r in c["table"])
+        head = ["strategy"] + [f"U at {t:g} m" for t in travels]
+        head += [f"Hausdorff at {t:g} m" for t in travels]
+        rows = []
+        for s in strategies:
+            cells = [LABELS.get(s, s)]
+            for key, fmt in (("U", "{:.2f}"), ("H", "{:.3f}")):
+                for t in travels:
+                    r = by.get((s, t))
+                    cells.append(
+                        "-"
+                        if r is None
+                        else med_range(
+                            r[f"{key}_median"], r[f"{key}_min"], r[f"{key}_max"], r["seeds"], fmt
+                        )
+                    )
+            rows.append(cells)
+        what = (
+            f"{shape} (characteristic size {c['characteristic_size_m']:g} m), {seeds} seeds "
+            f"(start directions of seeds 0-{seeds - 1}), travels "
+            f"{', '.join(f'{t:g}' for t in travels)} m; U, Hausdorff [m]; median [min, max]; "
+            "idealised simulator, float64; metric mesh resolution not recorded in the file"
+        )
+        out.append(table(head, rows) + "\n\n" + settings_line(data, "exploration.json", what))
+    return "\n\n".join(out)
+
+
+def normals_latency(res: dict) -> str:
+    """One contact's update with and without normal rows (``benchmarks/normals.py``)."""
+    data = res["normals.json"]
+    lat = data["results"]["latency"]
+    sizes = list(dict.fromkeys((r["n"], r["capacity"]) for r in lat))
+    kinds = list(dict.fromkeys(r["update"] for r in lat))
+    by = {(r["n"], r["update"]): r for r in lat}
+    names = {"value (1 row)": "value (1 row)", "tangent (3 rows)": "+ tangent normal (3 rows)"}
+    names["gradient (4 rows)"] = "+ full gradient (4 rows)"
+    head = ["n", "capacity"] + [names.get(k, k) for k in kinds]
+    rows = []
+    for n, cap in sizes:
+        cells = [str(n), str(cap)]
+        for k in kinds:
+            r = by[n, k]
+            t = seconds(r["time"]["median"])
+            cells.append(t if r["ratio"] == 1.0 else f"{t} ({r['ratio']:.2g}x)")
+        rows.append(cells)
+    what = "one update jitted and donated, median; float64"
+    return table(head, rows) + "\n\n" + settings_line(data, "normals.json", what)
+
+
+def _normals_exploration(data: dict, file: str, travels: tuple) -> str:
+    runs = data["results"]["exploration"]
+    last = travels[-1]
+    head = ["shape, strategy, normals"] + [f"H at {t:g} m" for t in travels]
+    head += [f"normal error at {last:g} m", f"U at {last:g} m", f"rows at {last:g} m"]
+    rows, skipped = [], []
+    for r in runs:
+        if len(r["travel"]) < 2:  # a run that ended at its first checkpoint
+            skipped.append(f"{r['strategy']}, {r['normals']}")
+            continue
+        at = lambda f, t, r=r: interp(r["travel"], r[f], t)  # noqa: E731
+        normals = r["normals"] + (" (paper)" if r["normals"] == "none" else "")
+        cells = [f"{r['shape']}, {r['strategy']}, {normals}"]
+        cells += [num(at("hausdorff", t), "{:.3f}") for t in travels]
+        ne = at("normal_error_deg", last)
+        cells += ["-" if ne is None else f"{ne:.1f}°", num(at("uncertainty", last))]
+        cells.append(str(r["n_rows"][-1]))
+        rows.append(cells)
+    budget = data.get("config", {}).get("budget")
+    what = (
+        f"seed 0, {budget:g} m, the idealised sensor reads the true normal at every contact; "
+        "normal error = mean angle between the GP normal and the true normal at 4,000 "
+        "true-surface samples; H [m] interpolated at the travels; float64"
+    )
+    if skipped:
+        what += f"; left out (ended at the first checkpoint): {'; '.join(skipped)}"
+    return table(head, rows) + "\n\n" + settings_line(data, file, what)
+
+
+def normals_box(res: dict) -> str:
+    """Exploring the box with normal observations (``benchmarks/normals.py``)."""
+    return _normals_exploration(res["normals_box.json"], "normals_box.json", (1.0, 2.0, 4.0))
+
+
+def normals_bowl(res: dict) -> str:
+    """Exploring the bowl with normal observations (``benchmarks/normals.py --shapes bowl``)."""
+    return _normals_exploration(res["normals_bowl.json"], "normals_bowl.json", (1.0, 2.0))
+
+
+def rollout_throughput(res: dict) -> str:
+    """Closed loop in MJX vs C MuJoCo (``benchmarks/rollout_throughput.py``): simulated seconds
+    per wall second by batch size, compile time; the C loop's time shares."""
+    data = res["rollout_throughput.json"]
+    cfg, r = data["config"], data["results"]
+    batches = cfg["batches"]
+    head = ["scene", "C MuJoCo seq"] + [f"MJX batch {b}" for b in batches]
+    head += ["compile (MJX)"]
+    rows, shares = [], []
+    for robot in cfg["robots"]:
+        x = r[robot]
+        by = {m["batch"]: m for m in x["mjx"]}
+        cells = [x["scene"], f"{x['c']['sim_s_per_s']:.1f}"]
+        cells += [
+            f"{by[b]['sim_s_per_s']:.1f} ({by[b]['speedup_vs_c']:.1f}x)" if b in by else "-"
+            for b in batches
+        ]
+        comp = [m["lower_s"] + m["compile_s"] for m in x["mjx"]]
+        cells.append(f"{min(comp):.0f}-{max(comp):.0f} s")
+        rows.append(cells)
+        c = x["c"]
+        shares.append(
+            [x["scene"]]
+            + [f"{100 * c[k]:.1f} %" for k in ("share_mj_step", "share_pd_calls")]
+            + [f"{100 * c[k]:.1f} %" for k in ("share_ik_calls", "share_slow_calls")]
+            + [f"{100 * c['share_python_glue']:.1f} %", f"{c['pd_call_us']:.0f} us"]
+        )
+    shead = ["C loop: share of wall time", "mj_step", "1 kHz PD calls", "100 Hz IK calls"]
+    shead += ["5 Hz GP calls", "Python glue", "one PD call"]
+    dtype = "float64" if cfg.get("x64") else "float32"
+    what = (
+        f"simulated seconds per wall second of {cfg['duration']:g} s runs, MJX vmap batches "
+        f"{', '.join(map(str, batches))} vs {cfg['c_runs']} C MuJoCo runs one after another "
+        f"(same controller); compile = lower + compile; {dtype}"
+    )
+    out = table(head, rows) + "\n\n" + table(shead, shares) + "\n\n"
+    return out + settings_line(data, "rollout_throughput.json", what)
+
+
+#: README section name -> (results files it reads, builder)
+SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
+    "shapes": (("shapes.json",), shapes),
+    "update_latency": (("update_latency.json",), update_latency),
+    "extract_mesh": (("update_latency.json",), extract_mesh),
+    "exploration": (("exploration.json",), exploration),
+    "normals_latency": (("normals.json",), normals_latency),
+    "normals_box": (("normals_box.json",), normals_box),
+    "normals_bowl": (("normals_bowl.json",), normals_bowl),
+    "rollout_throughput": (("rollout_throughput.json",), rollout_throughput),
+}
+
+
+# ----------------------------------------------------------------------------------------------
+# the README
+
+
+def section(name: str, results: Path = RESULTS) -> str:
+    """The generated markdown of one section (without the markers)."""
+    if name not in SECTIONS:
+        raise KeyError(f"unknown section {name!r}; known: {', '.join(SECTIONS)}")
+    files, build = SECTIONS[name]
+    res = {}
+    for f in files:
+        try:
+            res[f] = json.loads((results / f).read_text())
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"report.py: cannot read {results / f}: {e}") from None
+    return build(res)
+
+
+def render(text: str, results: Path = RESULTS) -> str:
+    """``text`` (the README) with every marked section regenerated.
+
+    Raises:
+        SystemExit: an unknown section name, or a section of :data:`SECTIONS` without markers.
+    """
+    found = []
+
+    def repl(m: re.Match) -> str:
+        found.append(m["name"])
+        body = section(m["name"], results)
+        return f"{m.group(1)}{body}\n{m.group(4)}"
+
+    out = MARKER.sub(repl, text)
+    missing = sorted(set(SECTIONS) - set(found))
+    if missing:
+        raise SystemExit(f"report.py: no markers for {', '.join(missing)} in the README")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 if the README differs")
+    ap.add_argument("--print", dest="show", metavar="SECTION", help="print one section")
+    ap.add_argument("--readme", type=Path, default=README)
+    ap.add_argument("--results", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    if args.show:
+        print(section(args.show, args.results))
+        return 0
+    old = args.readme.read_text()
+    new = render(old, args.results)
+    if args.check:
+        if new == old:
+            print(f"report.py: the tables of {args.readme} match {args.results}")
+            return 0
+        sys.stdout.writelines(
+            difflib.unified_diff(
+                old.splitlines(True), new.splitlines(True), "README.md", "generated"
+            )
+        )
+        print(
+            f"report.py: the tables of {args.readme} differ from {args.results}: run "
+            "`python benchmarks/report.py` and commit the README",
+            file=sys.stderr,
+        )
+        return 1
+    if new != old:
+        fd, tmp = tempfile.mkstemp(dir=args.readme.parent, prefix=".README.", suffix=".md")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(new)
+        os.replace(tmp, args.readme)
+        print(f"report.py: rewrote the tables of {args.readme}")
+    else:
+        print(f"report.py: {args.readme} is up to date")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
