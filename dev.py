@@ -6,6 +6,7 @@
     python3 dev.py lint        # ruff check + ruff format --check on the Python code
     python3 dev.py test-slow   # the slow tests only
     python3 dev.py bench       # the microbenchmarks in benchmarks/
+    python3 dev.py docs        # the API reference from the docstrings (pdoc) -> docs/api/
 
 The virtual environment lives in ./.venv and is reused; set JAXGPIS_VENV to put it elsewhere.
 """
@@ -47,7 +48,7 @@ def ensure_env() -> None:
 def main(argv: list[str]) -> int:
     task = argv[0] if argv else "help"
     rest = argv[1:]
-    if task not in {"demo", "test", "test-slow", "bench", "lint"}:
+    if task not in {"demo", "test", "test-slow", "bench", "lint", "docs"}:
         print(__doc__)
         return 0 if task == "help" else 2
     ensure_env()
@@ -67,6 +68,8 @@ def main(argv: list[str]) -> int:
         elif task == "lint":  # CI runs it before the tests; `test` itself does not lint
             run(PY, "-m", "ruff", "check", *LINTED, *rest)
             run(PY, "-m", "ruff", "format", "--check", *LINTED)
+        elif task == "docs":
+            run(PY, ROOT / "docs" / "build_api.py", *rest)
         elif task == "bench":
             for script in sorted((ROOT / "benchmarks").glob("[!_]*.py")):
                 run(PY, script, *rest)
