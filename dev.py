@@ -24,7 +24,8 @@ VENV = Path(os.environ.get("JAXGPIS_VENV", ROOT / ".venv"))
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
 STAMP = VENV / ".jaxgpis-installed"
-LINTED = ("jaxgpis", "tests", "benchmarks", "examples", "dev.py")  # Python code, not the *.md
+# the Python code, not the *.md
+LINTED = ("jaxgpis", "tests", "benchmarks", "examples", "docs", "dev.py")
 
 
 def run(*cmd: str | Path) -> None:
@@ -72,7 +73,9 @@ def main(argv: list[str]) -> int:
             run(PY, ROOT / "docs" / "build_api.py", *rest)
         elif task == "bench":
             for script in sorted((ROOT / "benchmarks").glob("[!_]*.py")):
-                run(PY, script, *rest)
+                if script.name != "report.py":
+                    run(PY, script, *rest)
+            run(PY, ROOT / "benchmarks" / "report.py")  # the README tables from the new results
     except subprocess.CalledProcessError as e:
         return e.returncode
     return 0
