@@ -273,6 +273,8 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
     extra = {"settings": settings, "runs": experiments.final_rows(results)}
     info = experiments.write_outputs(results, args.out, shape, tag, extra, travels)
     info["files"] += experiments.write_surfaces(results, args.out, tag, shape)
+    for what in info["skipped"]:
+        _log(f"skipped {what}", args.quiet)
     print(experiments.format_table(experiments.summary_table(results, travels)), flush=True)
     _log(
         f"finished in {time.perf_counter() - t0:.0f} s; wrote {len(info['files'])} files to "
@@ -500,6 +502,8 @@ def explore_box(
         box, strategies, budget=budget, seeds=seeds, checkpoint=0.25, progress=not quiet
     )
     info = experiments.write_outputs(results, out, box, tag="box")
+    for what in info["skipped"]:
+        _log(f"skipped {what}", quiet)
     travels = [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t <= budget]
     print(experiments.format_table(experiments.summary_table(results, travels)), flush=True)
     _log(f"finished in {time.perf_counter() - t:.0f} s; wrote:", quiet)

@@ -166,33 +166,8 @@ def history_rows(results: dict, tag: str) -> list[dict]:
     return rows
 
 
-def write_outputs(
-    results: dict,
-    out: Path,
-    shape: Shape,
-    tag: str = "box",
-    extra: dict | None = None,
-    travels=(0.5, 1.0, 2.0, 4.0, 8.0),
-) -> dict:
-    """Fig. 3e/3f as pictures, the final meshes with their paths, and the numbers as CSV/JSON.
-
-    Args:
-        results: ``{(strategy, seed): ExploreResult}`` from :func:`compare`.
-        out: output folder (created).
-        shape: the true object (its characteristic size scales the 5 % Hausdorff target).
-        tag: file name prefix.
-        extra: more keys for the summary JSON (e.g. the settings of the run).
-        travels: travel lengths (m) of the summary table.
-
-    Returns:
-        ``{"summary": the summary dict, "files": [paths written]}``. Every file is written
-        atomically; runs without a contact are left out of the curves and pictures.
-    """
-    from jaxgpis.plot import plot_curves, plot_mesh
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    strategies = _ordered(results)
+def _pictures(results, out: Path, tag: str, strategies, plot_curves, plot_mesh) -> list:
+    """Fig. 3e/3f and each strategy's final mesh with its path (first seed), as PNG files."""
     curves_u, curves_h = {}, {}
     for strat in strategies:
         runs = [r for (s, _), r in results.items() if s == strat and len(r.travel)]
@@ -238,6 +213,45 @@ def write_outputs(
                     paths=paths,
                 )
             )
+    return files
+
+
+def write_outputs(
+    results: dict,
+    out: Path,
+    shape: Shape,
+    tag: str = "box",
+    extra: dict | None = None,
+    travels=(0.5, 1.0, 2.0, 4.0, 8.0),
+) -> dict:
+    """Fig. 3e/3f as pictures, the final meshes with their paths, and the numbers as CSV/JSON.
+
+    Args:
+        results: ``{(strategy, seed): ExploreResult}`` from :func:`compare`.
+        out: output folder (created).
+        shape: the true object (its characteristic size scales the 5 % Hausdorff target).
+        tag: file name prefix.
+        extra: more keys for the summary JSON (e.g. the settings of the run).
+        travels: travel lengths (m) of the summary table.
+
+    Returns:
+        ``{"summary": the summary dict, "files": [paths written], "skipped": [what was not
+        written and why]}``. Every file is written atomically; runs without a contact are left
+        out of the curves and pictures; without matplotlib the pictures are skipped.
+    """
+    import importlib.util
+
+    from jaxgpis.plot import plot_curves, plot_mesh
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    strategies = _ordered(results)
+    files = []
+    skipped = []
+    if importlib.util.find_spec("matplotlib") is None:  # e.g. pip install 'jaxgpis[sim]'
+        skipped.append("the PNG pictures (no matplotlib: pip install 'jaxgpis[plot]')")
+    else:
+        files += _pictures(results, out, tag, strategies, plot_curves, plot_mesh)
     rows = history_rows(results, tag)
     fields = ["shape", "strategy", "seed", "travel", "n_points", "uncertainty"]
     fields += ["hausdorff", "chamfer"]
@@ -263,7 +277,7 @@ def write_outputs(
     }
     text = json.dumps(summary, indent=2, default=float)
     files.append(atomic_write(out / f"{tag}_summary.json", text))
-    return {"summary": summary, "files": [str(f) for f in files]}
+    return {"summary": summary, "files": [str(f) for f in files], "skipped": skipped}
 
 
 def final_rows(results: dict) -> list[dict]:

@@ -214,6 +214,24 @@ def test_atomic_write_and_run_log(tmp_path):
     assert remove_stale_temporaries(tmp_path) == 1 and not list(tmp_path.glob(".*"))
 
 
+def test_outputs_without_matplotlib_skip_only_the_pictures(explored, tmp_path, monkeypatch):
+    """``pip install 'jaxgpis[sim]'`` has no matplotlib: explore still writes its numbers."""
+    import importlib.util
+
+    from jaxgpis import shapes
+
+    results = experiments.finished_runs(read_jsonl(explored / "runs.jsonl"), explored / "runs")
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "matplotlib" else find_spec(n, *a)
+    )
+    info = experiments.write_outputs(results, tmp_path, shapes.Sphere(), "sphere")
+    assert info["skipped"] and "jaxgpis[plot]" in info["skipped"][0]
+    assert not list(tmp_path.glob("*.png"))
+    assert read_json(tmp_path / "sphere_summary.json")["table"]
+    assert (tmp_path / "sphere_history.csv").read_text().startswith("shape,strategy")
+
+
 def test_report_without_plotly_is_a_clear_error(explored, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "plotly", None)  # import plotly raises ImportError
     with pytest.raises(SystemExit) as e:
