@@ -225,7 +225,7 @@ def test_outputs_without_matplotlib_skip_only_the_pictures(explored, tmp_path, m
     monkeypatch.setattr(
         importlib.util, "find_spec", lambda n, *a: None if n == "matplotlib" else find_spec(n, *a)
     )
-    info = experiments.write_outputs(results, tmp_path, shapes.Sphere(), "sphere")
+    info = experiments.write_outputs(results, tmp_path, shapes.Sphere(), "sphere", None, (0.3,))
     assert info["skipped"] and "jaxgpis[plot]" in info["skipped"][0]
     assert not list(tmp_path.glob("*.png"))
     assert read_json(tmp_path / "sphere_summary.json")["table"]
@@ -495,3 +495,46 @@ def test_explore_physics_mjx_matches_the_c_loop(tmp_path):
     a, b = runs["mjx"].qpos, runs["c"].qpos
     n = min(len(a), len(b), 400)
     assert np.abs(a[:n, :3] - b[:n, :3]).max() < 1e-3
+
+
+def test_explore_physics_refuses_what_the_loops_cannot_do():
+    pytest.importorskip("mujoco")
+    from jaxgpis import shapes
+    from jaxgpis.sim.physics.explore import explore_physics
+
+    for kw, message in (
+        ({"loop": "euler"}, "loop must be one of"),
+        ({"strategy": "random_probe"}, "no lift-off"),
+        ({"budget": -1.0}, "budget must be a positive"),
+        ({"budget": float("nan")}, "budget must be a positive"),
+        ({"model": "prior"}, "paper's GPIS only"),
+        ({"normals": "tangent"}, "paper's GPIS only"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            explore_physics(shapes.Sphere(), **{"loop": "c", **kw})
+
+
+def test_qpos_file_round_trip_and_garbage(tmp_path):
+    pytest.importorskip("mujoco")
+    from jaxgpis import replay
+
+    t = np.arange(1, 6) * 0.01
+    q = np.random.default_rng(0).normal(size=(5, 2))
+    path = replay.write_qpos(tmp_path / "q.csv", replay.Trajectory(t, q, ("a", "b_0")))
+    back = replay.read_qpos(path)
+    assert back.names == ("a", "b_0")
+    np.testing.assert_allclose(back.t, t, rtol=1e-9)
+    np.testing.assert_allclose(back.qpos, q, rtol=1e-8)
+    for text, message in (
+        ("", "not a qpos trajectory"),
+        ("x,a\n0,1\n", "not a qpos trajectory"),
+        ("t,a\n", "want rows"),
+        ("t,a\n0,1\n0.1\n", "want rows|not numbers"),
+        ("t,a\n0,1\n0,2\n", "do not increase"),
+        ("t,a\n0,nan\n", "non-finite"),
+    ):
+        (tmp_path / "bad.csv").write_text(text)
+        with pytest.raises(FileFormatError, match=message):
+            replay.read_qpos(tmp_path / "bad.csv")
+    with pytest.raises(FileFormatError, match="cannot read"):
+        replay.read_qpos(tmp_path / "missing.csv")

@@ -20,6 +20,8 @@ Closed-loop exploration (paper sec. V, VII):
 * :mod:`~jaxgpis.sim.physics.c_loop`: ``rollout_c``, the same loop on C MuJoCo.
 * :mod:`~jaxgpis.sim.physics.planning`: host-side policies (global strategy, ...) between
   jitted segments of either loop (``rollout(..., policy=...)``).
+* :mod:`~jaxgpis.sim.physics.explore`: ``explore_physics``, a sliding strategy in either loop
+  with the idealised explorer's ``ExploreResult`` (what ``jaxgpis explore --physics`` runs).
 
 The main names are importable from here (lazily, so importing a submodule stays cheap).
 """
@@ -55,6 +57,7 @@ _NAMES = {
         "rollout_fn",
     ),
     "c_loop": ("rollout_c",),
+    "explore": ("PhysicsRun", "SLIDING_STRATEGIES", "Trajectory", "explore_physics"),
 }
 _WHERE = {name: mod for mod, names in _NAMES.items() for name in names}
 
