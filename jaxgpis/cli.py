@@ -233,9 +233,13 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
     strategies, seeds = tuple(args.strategies or STRATEGIES), tuple(range(args.seeds))
     if physics is not None:
         strategies = tuple(args.strategies or physics.SLIDING_STRATEGIES)
-        explore_fn, write_trajectory, replay_hint = _physics_runs(ap, args, shape, tag, seeds)
+        explore_fn, write_trajectory, replay_hint, write_scene = _physics_runs(
+            ap, args, shape, tag, seeds
+        )
     settings = _settings(args, tag, over)
     records = _prepare_out(ap, args, settings)
+    if physics is not None:
+        write_scene()  # after the settings check: a refused --resume leaves the folder as it was
 
     from jaxgpis import experiments
 
@@ -310,7 +314,7 @@ def _check_physics(ap: argparse.ArgumentParser, args):
 
 def _physics_runs(ap: argparse.ArgumentParser, args, shape, tag: str, seeds: tuple):
     """(explore_fn for ``experiments.compare``, a writer of a finished run's qpos trajectory,
-    the replay command of a run); writes the scene to ``OUT/<tag>_scene.xml``."""
+    the replay command of a run, a writer of the scene to ``OUT/<tag>_scene.xml``)."""
     from jaxgpis import replay
     from jaxgpis.sim.physics.explore import explore_physics, run_duration
     from jaxgpis.sim.physics.scene import make_scene
@@ -320,8 +324,7 @@ def _physics_runs(ap: argparse.ArgumentParser, args, shape, tag: str, seeds: tup
     except ValueError as e:
         ap.error(f"argument OBJECT: no MuJoCo scene for it ({e})")
     duration = run_duration(scene, args.budget, seeds)  # one duration: one compiled program
-    args.out.mkdir(parents=True, exist_ok=True)
-    scene_file = atomic_write(args.out / f"{tag}_scene.xml", scene.xml)
+    scene_file = args.out / f"{tag}_scene.xml"
     trajectories = {}
 
     def explore_fn(shape, strategy, budget, key, start_direction=None, progress=False, **cfg):
@@ -342,7 +345,10 @@ def _physics_runs(ap: argparse.ArgumentParser, args, shape, tag: str, seeds: tup
     def hint(strategy, seed) -> str:
         return f"jaxgpis replay {scene_file} {qpos_file(strategy, seed)}"
 
-    return explore_fn, write_trajectory, hint
+    def write_scene():
+        atomic_write(scene_file, scene.xml)
+
+    return explore_fn, write_trajectory, hint, write_scene
 
 
 # ---------------------------------------------------------------------------------------------
