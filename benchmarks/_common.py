@@ -373,11 +373,13 @@ def _jsonable(obj: Any) -> Any:
 
 
 def write_json(path: str | Path, payload: Any) -> Path:
-    """Write ``payload`` (dicts, lists, numbers, :class:`Timing`, numpy values) as JSON."""
+    """Write ``payload`` (dicts, lists, numbers, :class:`Timing`, numpy values) as JSON,
+    atomically (:func:`jaxgpis.io.atomic_write`: a killed benchmark leaves the old file)."""
+    from jaxgpis.io import atomic_write
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_jsonable(payload), indent=1) + "\n")
-    return path
+    return atomic_write(path, json.dumps(_jsonable(payload), indent=1) + "\n")
 
 
 class Bench:

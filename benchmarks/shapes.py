@@ -13,10 +13,12 @@ Run::
     python benchmarks/shapes.py             # all 8 objects, 5 seeds, 8 m (hours on 2 cores)
     python benchmarks/shapes.py --objects box bowl --models paper prior --seeds 3 --budget 4
 
-Each finished run is appended to ``benchmarks/results/shapes_runs.jsonl`` as it completes, so
-a killed benchmark keeps its finished runs and ``--resume`` skips them. The summary goes to
-``benchmarks/results/shapes.json`` (written atomically), which ``benchmarks/report.py``-style
-tables in the README are generated from.
+Every checkpoint of every run (``"kind": "checkpoint"``) and then each finished run
+(``"kind": "run"``) are appended, fsync'd, to ``benchmarks/results/shapes_runs.jsonl`` as they
+are taken, so a killed benchmark keeps everything it measured and ``--resume`` skips the
+finished runs (a run cut off mid-way runs again from its start: same seed, same numbers). The
+summary goes to ``benchmarks/results/shapes.json`` and the table to ``shapes.md`` (written
+atomically); ``--results DIR`` puts all three elsewhere.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from jaxgpis import experiments, shapes  # noqa: E402
+from jaxgpis.io import FileFormatError, append_jsonl, atomic_write, read_json, read_jsonl  # noqa: E402
 from jaxgpis.sim import kinematic  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -63,11 +66,34 @@ def make_object(name: str) -> shapes.Shape:
 OBJECTS = ("box", "bowl", "cylinder", "torus", *shapes.YCB_BENCHMARK)
 
 
-def run_one(obj: str, strategy: str, model: str, seed: int, budget: float, settings: dict):
+def checkpoints_of(budget: float, checkpoints=None) -> tuple[float, ...]:
+    """The travels (m) at which the metrics are observed: ``TRAVELS`` up to the budget (or the
+    given ones), and the budget itself when none is left."""
+    cps = TRAVELS if checkpoints is None else tuple(sorted(checkpoints))
+    return tuple(t for t in cps if t <= budget + 1e-9) or (budget,)
+
+
+def run_one(
+    obj: str,
+    strategy: str,
+    model: str,
+    seed: int,
+    budget: float,
+    settings: dict,
+    log=None,
+    checkpoints=None,
+):
+    """One exploration; ``log(record)`` (if given) gets every checkpoint as it is taken."""
     shape = make_object(obj)
     diag = shape.characteristic_size
-    cps = tuple(t for t in TRAVELS if t <= budget + 1e-9)
+    cps = checkpoints_of(budget, checkpoints)
     t0 = time.perf_counter()
+
+    def checkpoint(row):
+        if log is not None:
+            ids = {"object": obj, "strategy": strategy, "model": model, "seed": seed}
+            log({"kind": "checkpoint", **ids, **row})
+
     res = kinematic.explore(
         shape,
         strategy,
@@ -76,6 +102,7 @@ def run_one(obj: str, strategy: str, model: str, seed: int, budget: float, setti
         start_direction=experiments.start_direction(seed),
         checkpoints=cps,
         model=model,
+        on_checkpoint=checkpoint,
         **settings,
     )
     at = {
@@ -88,6 +115,7 @@ def run_one(obj: str, strategy: str, model: str, seed: int, budget: float, setti
     }
     reach = experiments.travel_to_reach(res, 0.05 * diag)
     return {
+        "kind": "run",
         "object": obj,
         "strategy": strategy,
         "model": model,
@@ -118,14 +146,14 @@ def _stats(values) -> dict:
     }
 
 
-def summarise(runs: list[dict], budget: float) -> list[dict]:
+def summarise(runs: list[dict], budget: float, checkpoints=None) -> list[dict]:
     rows = []
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
         groups.setdefault((r["object"], r["strategy"], r["model"]), []).append(r)
     for (obj, strat, model), rs in sorted(groups.items()):
         diag = rs[0]["diagonal_m"]
-        for t in (t for t in TRAVELS if t <= budget + 1e-9):
+        for t in checkpoints_of(budget, checkpoints):
             h = [r["at"][str(t)]["hausdorff"] for r in rs]
             c = [r["at"][str(t)]["chamfer"] for r in rs]
             u = [r["at"][str(t)]["uncertainty"] for r in rs]
@@ -237,10 +265,21 @@ def markdown(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def read_runs(jsonl: Path) -> dict[tuple, dict]:
+    """The finished runs of a run log (checkpoint records of cut-off runs are skipped).
+
+    Raises:
+        FileFormatError: garbage in the log (a line cut off by a kill at its end is dropped).
+    """
+    done = {}
+    for r in read_jsonl(jsonl):
+        if r.get("kind", "run") != "run":
+            continue
+        try:
+            done[_key(r)] = r
+        except KeyError as e:
+            raise FileFormatError(f"{jsonl}: a run record without {e}") from None
+    return done
 
 
 def main(argv=None) -> int:
@@ -251,6 +290,12 @@ def main(argv=None) -> int:
     ap.add_argument("--models", nargs="+", default=None, choices=kinematic.MODELS)
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--budget", type=float, default=None)
+    ap.add_argument(
+        "--checkpoints", type=float, nargs="+", default=None, help=f"travels (m), {TRAVELS}"
+    )
+    ap.add_argument(
+        "--results", type=Path, default=RESULTS, help="folder of the JSONL, JSON and markdown"
+    )
     ap.add_argument("--mesh-resolution", type=int, default=40)
     ap.add_argument("--hausdorff-samples", type=int, default=4000)
     ap.add_argument("--resume", action="store_true", help="skip runs already in the JSONL")
@@ -268,8 +313,16 @@ def main(argv=None) -> int:
         ap.error("--seeds must be >= 1")
     if args.budget is not None and not (args.budget > 0 and math.isfinite(args.budget)):
         ap.error("--budget must be a positive number of metres")
+    if args.checkpoints is not None and not all(
+        math.isfinite(t) and t >= 0 for t in args.checkpoints
+    ):
+        ap.error("--checkpoints must be travels >= 0 (m)")
+    results_dir = args.results
     if args.table_only:
-        print(markdown(json.loads((RESULTS / f"{args.tag}.json").read_text())))
+        try:
+            print(markdown(read_json(results_dir / f"{args.tag}.json")))
+        except (FileFormatError, KeyError, TypeError) as e:
+            ap.error(f"--table-only: {e}")
         return 0
     quick = args.quick
     objects = args.objects or (("box", "003_cracker_box", "011_banana") if quick else OBJECTS)
@@ -278,18 +331,17 @@ def main(argv=None) -> int:
     seeds = args.seeds or (2 if quick else 5)
     budget = args.budget or (2.0 if quick else 8.0)
     settings = dict(mesh_resolution=args.mesh_resolution, hausdorff_samples=args.hausdorff_samples)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    jsonl = RESULTS / f"{args.tag}_runs.jsonl"
+    results_dir.mkdir(parents=True, exist_ok=True)
+    jsonl = results_dir / f"{args.tag}_runs.jsonl"
     done: dict[tuple, dict] = {}
     if (args.resume or args.summarise_only) and jsonl.exists():
-        for line in jsonl.read_text().splitlines():
-            try:
-                r = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut by a kill
-            done[_key(r)] = r
+        try:
+            done = read_runs(jsonl)
+        except FileFormatError as e:
+            ap.error(f"--resume: {e}")
     elif jsonl.exists():
         jsonl.unlink()
+    cps = checkpoints_of(budget, args.checkpoints)
     todo = [
         (o, s, m, k)
         for o in objects
@@ -309,13 +361,10 @@ def main(argv=None) -> int:
     if args.summarise_only:
         todo = []
     for i, (o, s, m, k) in enumerate(todo):
-        r = run_one(o, s, m, k, budget, settings)
+        r = run_one(o, s, m, k, budget, settings, lambda rec: append_jsonl(jsonl, rec), cps)
         done[_key(r)] = r
-        with jsonl.open("a") as fh:
-            fh.write(json.dumps(r) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        last = r["at"][str(max(t for t in TRAVELS if t <= budget + 1e-9))]
+        append_jsonl(jsonl, r)
+        last = r["at"][str(cps[-1])]
         print(
             f"[{i + 1}/{len(todo)}] {o:>20} {s:>13} {m:>6} seed {k}: "
             f"H {100 * last['hausdorff'] / r['diagonal_m']:5.1f} %  U {last['uncertainty']:.3f}  "
@@ -323,7 +372,7 @@ def main(argv=None) -> int:
             flush=True,
         )
     runs = [r for r in done.values() if r["object"] in objects and r["model"] in models]
-    rows = summarise(runs, budget)
+    rows = summarise(runs, budget, cps)
     rec_model, rec_strategy = kinematic.RECOMMENDED_MODEL, kinematic.RECOMMENDED_STRATEGY
     checks = targets(rows, rec_model, rec_strategy, budget) if rec_model in models else []
     for text, ok in checks:
@@ -335,7 +384,7 @@ def main(argv=None) -> int:
             "models": list(models),
             "seeds": seeds,
             "budget_m": budget,
-            "checkpoints_m": [t for t in TRAVELS if t <= budget + 1e-9],
+            "checkpoints_m": list(cps),
             "mesh_resolution": args.mesh_resolution,
             "hausdorff_samples": args.hausdorff_samples,
             "dtype": "float64",
@@ -354,11 +403,11 @@ def main(argv=None) -> int:
         "targets": [{"target": t, "pass": ok} for t, ok in checks],
         "seconds": time.perf_counter() - t_start,
     }
-    _write_atomic(RESULTS / f"{args.tag}.json", json.dumps(summary, indent=1, default=float))
+    atomic_write(results_dir / f"{args.tag}.json", json.dumps(summary, indent=1, default=float))
     table = markdown(summary)
-    _write_atomic(RESULTS / f"{args.tag}.md", table + "\n")
+    atomic_write(results_dir / f"{args.tag}.md", table + "\n")
     print(table)
-    print(f"wrote {RESULTS / (args.tag + '.json')} and {jsonl}")
+    print(f"wrote {results_dir / (args.tag + '.json')} and {jsonl}")
     return 0
 
 

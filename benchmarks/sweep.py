@@ -238,7 +238,9 @@ def main() -> None:
     args = ap.parse_args()
     if args.worker:
         args.devices, args.target = int(args.devices), args.targets
-        Path(args.out).write_text(json.dumps(_worker(args), default=float))
+        from jaxgpis.io import atomic_write
+
+        atomic_write(args.out, json.dumps(_worker(args), default=float))
         return
 
     sys.path.insert(0, str(HERE))

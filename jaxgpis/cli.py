@@ -2,8 +2,10 @@
 
 ``explore`` runs strategies x seeds on any object and writes the learned surfaces (PLY with
 per-vertex variance colours, OBJ), the paths, Fig. 3e/3f, a summary JSON and a CSV history.
-Each finished run is appended to ``OUT/runs.jsonl`` as it completes, so ``--resume`` continues
-a killed run. ``report`` turns such a folder into one self-contained HTML page and ``scene``
+Every checkpoint's metrics and then each finished run are appended (fsync'd) to
+``OUT/runs.jsonl`` as they are taken, so a killed run keeps them and ``--resume`` continues it:
+finished runs are reused, a run cut off mid-way is run again from its start (same seed, same
+numbers). ``report`` turns such a folder into one self-contained HTML page and ``scene``
 writes the MuJoCo scene of an object. Also runnable as ``python -m jaxgpis.cli``.
 
 Bad arguments are argparse errors (exit status 2, a message naming the argument), found before
@@ -238,7 +240,10 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
 
     strategies, seeds = tuple(args.strategies or STRATEGIES), tuple(range(args.seeds))
     runs_dir = args.out / "runs"
-    done = experiments.finished_runs(records, runs_dir)
+    try:
+        done = experiments.finished_runs(records, runs_dir)
+    except FileFormatError as e:
+        ap.error(f"argument --resume: {e}")
     done = {k: v for k, v in done.items() if k[0] in strategies and k[1] in seeds}
     total = len(strategies) * len(seeds)
     bar = Progress(total, len(done), args.quiet)
@@ -250,9 +255,12 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
         append_jsonl(args.out / RUN_LOG, experiments.save_run(result, runs_dir, seed))
         bar.step(f"{strat}, seed {seed}: {result.status}")
 
+    def checkpoint(strat, seed, row):  # each checkpoint on disk as it is taken
+        append_jsonl(args.out / RUN_LOG, experiments.checkpoint_record(strat, seed, row))
+
     t0 = time.perf_counter()
     results = experiments.compare(
-        shape, strategies, args.budget, seeds, not args.quiet, done, finished, **over
+        shape, strategies, args.budget, seeds, not args.quiet, done, finished, checkpoint, **over
     )
     travels = [t for t in (0.5, 1.0, 2.0, 4.0, 8.0) if t < args.budget] + [args.budget]
     extra = {"settings": settings, "runs": experiments.final_rows(results)}

@@ -9,6 +9,7 @@ it back exactly (the resume point of ``jaxgpis explore``).
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -47,6 +48,7 @@ def compare(
     progress: bool = True,
     done: dict[tuple[str, int], ExploreResult] | None = None,
     callback: Callable[[str, int, ExploreResult], None] | None = None,
+    on_checkpoint: Callable[[str, int, dict], None] | None = None,
     **config,
 ) -> dict[tuple[str, int], ExploreResult]:
     """Run every strategy for every seed (same start direction per seed for all strategies).
@@ -61,6 +63,8 @@ def compare(
             again and are returned as given.
         callback: ``f(strategy, seed, result)`` called as each new run finishes (e.g. to log
             it to disk).
+        on_checkpoint: ``f(strategy, seed, row)`` called at every checkpoint of every new run
+            as it is recorded (``row``: see :func:`~jaxgpis.sim.kinematic.explore`).
         **config: :class:`~jaxgpis.sim.kinematic.ExploreConfig` fields.
 
     Returns:
@@ -87,6 +91,9 @@ def compare(
                 key=seed,
                 start_direction=fixed_direction or start_direction(seed),
                 progress=progress,
+                on_checkpoint=None
+                if on_checkpoint is None
+                else functools.partial(on_checkpoint, strat, seed),
                 **config,
             )
             if progress:
@@ -368,6 +375,7 @@ def save_run(result: ExploreResult, folder: Path, seed: int) -> dict:
                 arrays[f"mesh_{k}"] = np.asarray(v)
     atomic_write(folder / name, lambda tmp: np.savez(tmp, **arrays))
     return {
+        "kind": "run",
         "strategy": result.strategy,
         "seed": int(seed),
         "status": result.status,
@@ -414,6 +422,26 @@ def load_run(record: dict, folder: Path) -> ExploreResult:
         raise FileFormatError(f"cannot read the finished run {path}: {e}") from None
 
 
+def checkpoint_record(strategy: str, seed: int, row: dict) -> dict:
+    """The run-log record of one checkpoint (``kind: "checkpoint"``), for
+    :func:`~jaxgpis.io.append_jsonl`: the strategy, the seed and the checkpoint's metrics."""
+    return {"kind": "checkpoint", "strategy": strategy, "seed": int(seed), **row}
+
+
 def finished_runs(records: Iterable[dict], folder: Path) -> dict[tuple[str, int], ExploreResult]:
-    """``{(strategy, seed): result}`` of run-log records (a later record of a run wins)."""
-    return {(r["strategy"], int(r["seed"])): load_run(r, folder) for r in records}
+    """``{(strategy, seed): result}`` of the finished runs in run-log records (a later record of
+    a run wins; checkpoint records of runs killed before they finished are skipped).
+
+    Raises:
+        FileFormatError: a record lacks its strategy or seed, or its npz file is unreadable.
+    """
+    out = {}
+    for r in records:
+        if r.get("kind", "run") != "run":
+            continue
+        try:
+            key = (str(r["strategy"]), int(r["seed"]))
+        except (KeyError, TypeError, ValueError):
+            raise FileFormatError(f"a run-log record without strategy and seed: {r}") from None
+        out[key] = load_run(r, folder)
+    return out

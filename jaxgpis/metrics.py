@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import math
 from collections.abc import Sequence
@@ -29,6 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from jaxgpis import surface
+from jaxgpis.io import FileFormatError, atomic_write
 from jaxgpis.shapes import Shape, numpy_rng
 
 __all__ = ["as_points", "hausdorff", "chamfer", "travel_length", "History"]
@@ -229,24 +231,28 @@ class History:
         return {name: getattr(self, name).tolist() for name in _FIELDS}
 
     def to_csv(self, path: str | Path) -> None:
-        """Writes a CSV file with a header row ``travel,n_points,uncertainty,hausdorff``."""
-        with open(path, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(_FIELDS)
-            for row in zip(*(getattr(self, name) for name in _FIELDS), strict=True):
-                writer.writerow([repr(float(v)) if isinstance(v, float) else int(v) for v in row])
+        """Writes a CSV file with a header row ``travel,n_points,uncertainty,hausdorff``
+        (atomically: a temporary file renamed over ``path``)."""
+        buf = io.StringIO(newline="")
+        writer = csv.writer(buf)
+        writer.writerow(_FIELDS)
+        for row in zip(*(getattr(self, name) for name in _FIELDS), strict=True):
+            writer.writerow([repr(float(v)) if isinstance(v, float) else int(v) for v in row])
+        atomic_write(path, buf.getvalue())
 
     def to_json(self, path: str | Path) -> None:
-        """Writes strict JSON: an object of lists, with NaN written as ``null``."""
+        """Writes strict JSON: an object of lists, with NaN written as ``null`` (atomically)."""
         data = {
             k: [None if isinstance(v, float) and math.isnan(v) else v for v in vals]
             for k, vals in self.to_dict().items()
         }
-        Path(path).write_text(json.dumps(data, indent=1, allow_nan=False))
+        atomic_write(path, json.dumps(data, indent=1, allow_nan=False))
 
     @classmethod
     def from_dict(cls, data: dict[str, Sequence]) -> History:
         """Inverse of ``to_dict`` (``None`` entries become NaN)."""
+        if not isinstance(data, dict):
+            raise ValueError(f"History data must be a dict of lists, got {type(data).__name__}")
         missing = [k for k in _FIELDS if k not in data]
         if missing:
             raise ValueError(f"History data lacks fields {missing}")
@@ -254,12 +260,31 @@ class History:
 
     @classmethod
     def from_json(cls, path: str | Path) -> History:
-        """Reads a file written by ``to_json``."""
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        """Reads a file written by ``to_json``.
+
+        Raises:
+            FileFormatError: a missing file, or one that is not such a history (naming it).
+        """
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text(encoding="utf-8")))
+        except FileNotFoundError:
+            raise FileFormatError(f"{path}: no such file") from None
+        except (ValueError, TypeError, UnicodeDecodeError) as e:  # JSONDecodeError included
+            raise FileFormatError(f"{path}: not a History JSON file ({e})") from None
 
     @classmethod
     def from_csv(cls, path: str | Path) -> History:
-        """Reads a file written by ``to_csv``."""
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        return cls(*([float(r[k]) for r in rows] for k in _FIELDS))
+        """Reads a file written by ``to_csv``.
+
+        Raises:
+            FileFormatError: a missing file, or one that is not such a history (naming it).
+        """
+        try:
+            with open(path, newline="", encoding="utf-8") as fh:
+                rows = list(csv.DictReader(fh))
+            return cls(*([float(r[k]) for r in rows] for k in _FIELDS))
+        except FileNotFoundError:
+            raise FileFormatError(f"{path}: no such file") from None
+        except (KeyError, ValueError, TypeError, UnicodeDecodeError, csv.Error) as e:
+            why = f"{type(e).__name__}: {e}"
+            raise FileFormatError(f"{path}: not a History CSV file ({why})") from None

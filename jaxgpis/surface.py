@@ -27,9 +27,15 @@ from jaxgpis.gpis import (
     valid_mask,
     weights,
 )
+from jaxgpis.io import atomic_write
 from jaxgpis.kernels import pairwise_sqdist
-from jaxgpis.numerics import chunked_map
+from jaxgpis.limits import check_memory
+from jaxgpis.numerics import check_number, chunked_map
 from jaxgpis.priors import prior_mean
+
+# Bytes per grid sample at the peak of a mesh extraction: the fine values, the parent level's
+# 8 corner copies, the refinement masks and marching cubes' own copy (measured arrays, rounded up).
+GRID_BYTES_PER_SAMPLE = 24
 
 # Query points per compiled evaluation. Measured for the mean on a 128^3 grid at n = 1000
 # (float64, 2 cores): 1.4 s with chunks of ~1k points, 3.6-4 s with 4k-64k (out of cache).
@@ -176,10 +182,8 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4, b=
         ``(values, axes)``: ``(r+1, r+1, r+1)`` array (exact near the surface, a same-signed
         stand-in elsewhere) and the three axis coordinate arrays.
     """
+    res = check_grid_resolution(resolution, "evaluate_grid")
     bounds = _check_bounds(bounds)
-    res = int(resolution)
-    if res < 2:
-        raise GPISError(f"resolution must be >= 2, got {resolution}")
     axes = _grid_axes(bounds, res, state.dtype)
     step = max(int(coarse), 1)
     while step > 1 and res % step:
@@ -221,6 +225,20 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4, b=
     return vals, axes
 
 
+def check_grid_resolution(resolution, where: str) -> int:
+    """``resolution`` as an int ``>= 2``, refused (before anything is allocated) when the grid of
+    ``(resolution + 1)^3`` samples would need more than the memory budget
+    (:mod:`jaxgpis.limits`, ``GRID_BYTES_PER_SAMPLE`` bytes per sample)."""
+    res = check_number(resolution, f"{where}: resolution", lo=2, integer=True, error=GPISError)
+    check_memory(
+        float(res + 1) ** 3 * GRID_BYTES_PER_SAMPLE,
+        f"{where}: resolution {res} ({res + 1}^3 grid samples)",
+        "lower resolution",
+        error=GPISError,
+    )
+    return res
+
+
 def _check_bounds(bounds) -> np.ndarray:
     b = np.asarray(bounds, dtype=float)
     if b.shape != (2, 3) or not np.all(np.isfinite(b)) or not np.all(b[1] > b[0]):
@@ -247,9 +265,15 @@ def extract_mesh(
     Returns:
         A :class:`SurfaceMesh`; empty (``mesh.is_empty``) when the mean has no zero crossing in
         the box, e.g. before the first contact.
+
+    Raises:
+        GPISError: bad ``bounds`` or ``resolution``, or a grid beyond the memory budget
+            (:mod:`jaxgpis.limits`; also a ``MemoryBudgetError``), before anything is allocated.
     """
     if state.dim != 3:
         raise GPISError(f"extract_mesh needs a 3-D GPIS, got dim={state.dim}")
+    check_grid_resolution(resolution, "extract_mesh")
+    _check_bounds(bounds)
     state = compact(state)
     b = _weights_jit(state)
     values, axes = evaluate_grid(state, bounds, resolution, coarse, b=b)
@@ -274,13 +298,50 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
 
 
+def check_mesh(mesh: SurfaceMesh, where: str, normals: bool = False) -> None:
+    """Refuse a mesh whose vertices (or variance, or with ``normals`` its normals) are not all
+    finite, or whose faces index outside its vertices: such a mesh would turn into a NaN
+    measure or a file of NaNs.
+
+    Raises:
+        GPISError: naming the array and how many entries are bad.
+    """
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    if V.ndim != 2 or V.shape[1:] != (3,):
+        raise GPISError(f"{where}: mesh.vertices must have shape (V, 3), got {V.shape}")
+    arrays = [("vertices", V, (3,), True), ("normals", np.asarray(mesh.normals), (3,), normals)]
+    if mesh.variance is not None:
+        arrays.append(("variance", np.asarray(mesh.variance), (), True))
+    for name, a, tail, finite in arrays:
+        if a.shape != (len(V), *tail):
+            raise GPISError(f"{where}: mesh.{name} has shape {a.shape}, expected {(len(V), *tail)}")
+        if finite and not np.all(np.isfinite(a)):
+            bad = int(np.sum(~np.isfinite(a).reshape(len(a), -1).all(axis=1)))
+            raise GPISError(f"{where}: mesh.{name} must be finite, {bad} of {len(a)} are NaN/inf")
+    if F.ndim != 2 or F.shape[1:] != (3,):
+        raise GPISError(f"{where}: mesh.faces must have shape (F, 3), got {F.shape}")
+    if len(F) and (F.min() < 0 or F.max() >= len(V)):
+        raise GPISError(f"{where}: mesh.faces index outside the {len(V)} vertices")
+
+
 def surface_average(vertices, faces, values) -> float:
-    """Area-weighted average of per-vertex ``values`` over a triangle mesh (linear elements)."""
-    areas = face_areas(vertices, faces)
+    """Area-weighted average of per-vertex ``values`` over a triangle mesh (linear elements).
+
+    Raises:
+        GPISError: an empty mesh, or non-finite vertices or values (a NaN is never returned
+            as a number).
+    """
+    V = np.asarray(vertices, dtype=float)
+    vals = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(V)):
+        raise GPISError("surface_average: the mesh vertices must be finite (NaN/inf found)")
+    areas = face_areas(V, faces)
     total = areas.sum()
     if len(areas) == 0 or total <= 0:
         raise GPISError("the mesh is empty: nothing has been touched yet, no surface to integrate")
-    vals = np.asarray(values, dtype=float)[np.asarray(faces)].mean(axis=1)
+    if vals.shape != (len(V),) or not np.all(np.isfinite(vals)):
+        raise GPISError(f"surface_average: values must be {len(V)} finite numbers, one per vertex")
+    vals = vals[np.asarray(faces)].mean(axis=1)
     return float((areas * vals).sum() / total)
 
 
@@ -291,10 +352,14 @@ def uncertainty_measure(state: GPISState, mesh: SurfaceMesh) -> float:
     left to :func:`surface_average` if the mesh came from this same state).
 
     Raises:
-        GPISError: for an empty mesh (nothing touched yet).
+        GPISError: for an empty mesh (nothing touched yet), or a mesh with non-finite vertices
+            or face indices outside its vertices (checked before any evaluation), or a variance
+            that is not finite at some vertex (a corrupted state).
     """
     if mesh.is_empty:
         raise GPISError("uncertainty_measure: the mesh is empty (nothing touched yet)")
+    geometry = mesh._replace(variance=None, normals=np.zeros_like(mesh.vertices))
+    check_mesh(geometry, "uncertainty_measure")
     var = evaluate_variance(compact(state), mesh.vertices)
     return surface_average(mesh.vertices, mesh.faces, var)
 
@@ -313,12 +378,28 @@ def _colors(values: np.ndarray | None, n: int) -> np.ndarray:
     return (255 * rgb).round().astype(np.uint8)
 
 
+def _finite_normals(normals: np.ndarray) -> np.ndarray:
+    """Normals with the undefined ones (non-finite) written as the zero vector."""
+    n = np.asarray(normals, dtype=float)
+    return np.where(np.isfinite(n).all(axis=1, keepdims=True), n, 0.0)
+
+
 def write_ply(path, mesh: SurfaceMesh) -> Path:
-    """Write an ASCII PLY with vertex normals, the variance as a float property and as colour."""
+    """Write an ASCII PLY with vertex normals, the variance as a float property and as colour.
+
+    The file is written atomically (a temporary file renamed over ``path``,
+    :func:`jaxgpis.io.atomic_write`): a failed write leaves ``path`` as it was. Undefined
+    (non-finite) normals are written as ``0 0 0``.
+
+    Raises:
+        GPISError: an empty mesh, or non-finite vertices or variance, or faces outside the
+            vertices (nothing is written).
+    """
     if mesh.is_empty:
         raise GPISError("write_ply: the mesh is empty")
-    path = Path(path)
+    check_mesh(mesh, "write_ply")
     V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    N = _finite_normals(mesh.normals)
     var = mesh.variance if mesh.variance is not None else np.zeros(len(V))
     col = _colors(mesh.variance, len(V))
     head = [
@@ -340,30 +421,44 @@ def write_ply(path, mesh: SurfaceMesh) -> Path:
         "property list uchar int vertex_indices",
         "end_header",
     ]
-    with path.open("w") as fh:
-        fh.write("\n".join(head) + "\n")
-        for p, nrm, q, c in zip(V, mesh.normals, var, col, strict=True):
-            fh.write(
-                f"{p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g} "
-                f"{q:.6g} {c[0]} {c[1]} {c[2]}\n"
-            )
-        for f in F:
-            fh.write(f"3 {f[0]} {f[1]} {f[2]}\n")
-    return path
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w") as fh:
+            fh.write("\n".join(head) + "\n")
+            for p, nrm, q, c in zip(V, N, var, col, strict=True):
+                fh.write(
+                    f"{p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g} "
+                    f"{q:.6g} {c[0]} {c[1]} {c[2]}\n"
+                )
+            for f in F:
+                fh.write(f"3 {f[0]} {f[1]} {f[2]}\n")
+
+    return atomic_write(path, write)
 
 
 def write_obj(path, mesh: SurfaceMesh) -> Path:
-    """Write an OBJ with per-vertex colour (the common ``v x y z r g b`` extension) and normals."""
+    """Write an OBJ with per-vertex colour (the common ``v x y z r g b`` extension) and normals.
+
+    Atomic and checked like :func:`write_ply` (undefined normals written as ``0 0 0``).
+
+    Raises:
+        GPISError: an empty mesh, or non-finite vertices or variance, or faces outside the
+            vertices (nothing is written).
+    """
     if mesh.is_empty:
         raise GPISError("write_obj: the mesh is empty")
-    path = Path(path)
+    check_mesh(mesh, "write_obj")
     col = _colors(mesh.variance, len(mesh.vertices)) / 255.0
-    with path.open("w") as fh:
-        fh.write("# jaxgpis GPIS surface; vertex colour = GP variance (blue low, red high)\n")
-        for p, c in zip(mesh.vertices, col, strict=True):
-            fh.write(f"v {p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {c[0]:.4f} {c[1]:.4f} {c[2]:.4f}\n")
-        for nrm in mesh.normals:
-            fh.write(f"vn {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g}\n")
-        for f in np.asarray(mesh.faces) + 1:
-            fh.write(f"f {f[0]}//{f[0]} {f[1]}//{f[1]} {f[2]}//{f[2]}\n")
-    return path
+    N = _finite_normals(mesh.normals)
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w") as fh:
+            fh.write("# jaxgpis GPIS surface; vertex colour = GP variance (blue low, red high)\n")
+            for p, c in zip(mesh.vertices, col, strict=True):
+                fh.write(f"v {p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {c[0]:.4f} {c[1]:.4f} {c[2]:.4f}\n")
+            for nrm in N:
+                fh.write(f"vn {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g}\n")
+            for f in np.asarray(mesh.faces) + 1:
+                fh.write(f"f {f[0]}//{f[0]} {f[1]}//{f[1]} {f[2]}//{f[2]}\n")
+
+    return atomic_write(path, write)

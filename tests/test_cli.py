@@ -243,37 +243,48 @@ def test_demo_and_sphere_small(tmp_path, capsys):
 
 
 def test_kill_and_resume_gives_the_same_summary(explored, tmp_path, capsys):
-    """SIGKILL a real explore process after its first run is logged; --resume finishes it."""
+    """SIGKILL a real explore process in the middle of its second run, as soon as that run's
+    first checkpoint is on disk; every checkpoint taken stays in runs.jsonl and --resume
+    finishes it to the numbers of the uninterrupted run."""
     out = tmp_path / "killed"
+    log = out / "runs.jsonl"
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "jaxgpis.cli", *EXPLORE, "--out", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
+        [sys.executable, "-m", "jaxgpis.cli", *EXPLORE, "--quiet", "--out", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
         cwd=ROOT,
         env=env,
     )
     try:
-        # the second run starts right after the first one's record is fsync'd to runs.jsonl
-        for line in proc.stdout:
-            if "active_probe, seed 0, budget" in line:
+        t0 = time.time()
+        while time.time() - t0 < 600 and proc.poll() is None:
+            text = log.read_text() if log.exists() else ""
+            if '"kind":"run"' in text and '"strategy":"active_probe"' in text:
+                proc.send_signal(signal.SIGKILL)  # the second run's first checkpoint is logged
                 break
-        else:
-            pytest.fail("the explore process ended before its second run")
-        assert len(read_jsonl(out / "runs.jsonl")) == 1
-        proc.send_signal(signal.SIGKILL)
+            time.sleep(0.02)
     finally:
         proc.kill()
         proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
-    assert len(read_jsonl(out / "runs.jsonl")) < 4
+    recs = read_jsonl(log)
+    runs = [r for r in recs if r["kind"] == "run"]
+    kept = [r for r in recs if r["kind"] == "checkpoint" and r["strategy"] == "active_probe"]
+    assert [r["strategy"] for r in runs] == ["random_probe"] and kept, recs
     assert not (out / "sphere_summary.json").exists()
     assert main([*EXPLORE, "--out", str(out), "--resume"]) == 0
-    assert "runs already finished" in capsys.readouterr().out
-    assert len(read_jsonl(out / "runs.jsonl")) == 4
+    assert "1 of 4 runs already finished" in capsys.readouterr().out
+    assert len([r for r in read_jsonl(log) if r["kind"] == "run"]) == 4
     resumed = read_json(out / "sphere_summary.json")
     assert _numbers(resumed) == _numbers(read_json(explored / "sphere_summary.json"))
+    # the rerun of the cut-off run measured the kept checkpoints again, to the same numbers
+    again = [
+        r
+        for r in read_jsonl(log)
+        if r["kind"] == "checkpoint" and (r["strategy"], r["seed"]) == ("active_probe", 0)
+    ]
+    assert json.dumps(again[: len(kept)]) == json.dumps(kept) and len(again) > len(kept)
     # a resume with other settings is refused
     with pytest.raises(SystemExit) as e:
         main([*EXPLORE[:-6], "--budget", "0.5", "--out", str(out), "--resume"])

@@ -2,7 +2,7 @@
 
 Layers (``docs/architecture.md``, "Layering"), lowest first:
 
-* core: ``kernels``, ``gpis.*``, ``surface``, ``numerics`` and ``priors`` import
+* core: ``kernels``, ``gpis.*``, ``surface``, ``numerics``, ``priors``, ``io`` and ``limits`` import
   only each other;
 * ``acquisition`` and ``strategies.*`` import only the core and each other;
 * ``control.*`` imports only ``numerics`` and itself;
@@ -28,7 +28,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PKG = "jaxgpis"
 
-CORE = ("jaxgpis.kernels", "jaxgpis.gpis", "jaxgpis.surface", "jaxgpis.numerics", "jaxgpis.priors")
+CORE = (
+    "jaxgpis.kernels",
+    "jaxgpis.gpis",
+    "jaxgpis.surface",
+    "jaxgpis.numerics",
+    "jaxgpis.priors",
+    "jaxgpis.io",
+    "jaxgpis.limits",
+)
 DECIDE = ("jaxgpis.acquisition", "jaxgpis.strategies")
 CONTROL = ("jaxgpis.control",)
 SHAPES = ("jaxgpis.shapes",)

@@ -32,6 +32,7 @@ from jaxgpis.gpis.validate import (
     raise_for,
 )
 from jaxgpis.kernels import functional_covariance
+from jaxgpis.limits import check_memory
 from jaxgpis.numerics import float_dtype, is_concrete
 from jaxgpis.priors import PriorParams, constant_prior, prior_mean_rows
 
@@ -244,6 +245,7 @@ def init(
         raise GPISError(f"init: capacity and dim must be >= 1, got {capacity}, {dim}")
     dtype = jnp.dtype(dtype) if dtype is not None else jnp.result_type(float)
     capacity = int(capacity)
+    _check_capacity_memory("init", capacity, int(dim), dtype)
     prior = check_prior(prior, int(dim), dtype, "init")
     return GPISState(
         X=jnp.zeros((capacity, dim), dtype),
@@ -307,6 +309,7 @@ def fit(
     if capacity < n:
         raise GPISError(f"fit: capacity {capacity} < number of points {n}")
     dtype = float_dtype(X)
+    _check_capacity_memory("fit", capacity, dim, dtype)
     X = X.astype(dtype)
     y = y.astype(dtype)
     if coef is not None:
@@ -383,6 +386,7 @@ def ensure_capacity(state: GPISState, needed: int, growth: float = 2.0) -> GPISS
         return state
     new_cap = max(needed, int(math.ceil(cap * growth)))
     new_cap = int(math.ceil(new_cap / 128.0) * 128)
+    _check_capacity_memory(f"ensure_capacity: needed={needed}", new_cap, state.dim, state.dtype)
     return resize(state, new_cap)
 
 
@@ -393,6 +397,7 @@ def resize(state: GPISState, capacity: int) -> GPISState:
         raise GPISError(f"resize: capacity {capacity} < number of points {n}")
     m = min(cap, capacity)
     dtype = state.dtype
+    _check_capacity_memory("resize", capacity, state.dim, dtype)
     Lt = jnp.eye(capacity, dtype=dtype).at[:m, :m].set(state.Lt[:m, :m])
     return state._replace(
         X=jnp.zeros((capacity, state.dim), dtype).at[:m].set(state.X[:m]),
@@ -402,6 +407,19 @@ def resize(state: GPISState, capacity: int) -> GPISState:
         coef=None
         if state.coef is None
         else value_coef(capacity, state.dim, dtype).at[:m].set(state.coef[:m]),
+    )
+
+
+def _check_capacity_memory(where: str, capacity: int, dim: int, dtype) -> None:
+    """Refuse (before allocating) buffers beyond the memory budget (:mod:`jaxgpis.limits`):
+    the ``capacity^2`` factor, one temporary of its size (a refactorisation or a copy) and the
+    ``capacity x (dim + 3)`` row buffers."""
+    size = jnp.dtype(dtype).itemsize
+    check_memory(
+        (2 * capacity * capacity + capacity * (dim + 3)) * size,
+        f"{where} (a capacity of {capacity} rows, {jnp.dtype(dtype).name})",
+        "lower the capacity (or the number of points it must hold)",
+        error=GPISError,
     )
 
 

@@ -3,7 +3,8 @@
 ``Shape`` places a solid in the world (``position`` (3,), ``rotation`` (3, 3) world_from_body)
 and turns a subclass's body-frame SDF, support function and sampler into the public API: jitted
 single-point and batched ``sdf`` / ``normal`` (batches padded to power-of-two buckets),
-``sample_surface``, ``bounds`` and ``characteristic_size``. The host-side helpers here
+``sample_surface``, ``bounds`` and ``characteristic_size``; a point with a NaN coordinate gets
+a NaN distance and a NaN normal (``nan_at_nan``). The host-side helpers here
 (``check_positive``, ``frozen_array``, ``sample_mixture``, ``rejection_sample``, ``numpy_rng``)
 are shared by the primitives, the bowl and the mesh.
 """
@@ -26,6 +27,7 @@ __all__ = [
     "Shape",
     "check_positive",
     "frozen_array",
+    "nan_at_nan",
     "numpy_rng",
     "rejection_sample",
     "sample_mixture",
@@ -84,6 +86,17 @@ def _bucketed(fn, X: jax.Array) -> jax.Array:
     return fn(jnp.concatenate([X, jnp.zeros((size - n, 3), X.dtype)]))[:n]
 
 
+def nan_at_nan(x: jax.Array, value: jax.Array) -> jax.Array:
+    """``value`` where the point ``x`` (3,) is free of NaN, NaN (every entry) where it is not.
+
+    The SDFs' safe norms and ``max``/``where`` branches would otherwise turn a NaN query into a
+    plausible finite number (the box's ``max`` gave 0, the sphere's ``-radius``). The gradient
+    through the unselected branch is zero, so gradients at finite points are unchanged.
+    """
+    bad = jnp.any(jnp.isnan(x))
+    return jnp.where(bad, jnp.asarray(jnp.nan, value.dtype), value)
+
+
 def check_positive(value: ArrayLike, name: str, shape: tuple[int, ...] = ()) -> np.ndarray:
     """A shape parameter as float64, checked to have ``shape`` and finite positive entries.
 
@@ -98,7 +111,10 @@ def check_positive(value: ArrayLike, name: str, shape: tuple[int, ...] = ()) -> 
     Raises:
         ValueError: on a wrong shape or a non-finite or non-positive entry.
     """
-    arr = np.asarray(value, dtype=np.float64)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite positive number, got {value!r}") from None
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
@@ -227,13 +243,14 @@ class Shape:
             x: (3,) world point (float32 or float64; integers are promoted).
 
         Returns:
-            () signed distance, same dtype as ``x``; negative inside, positive outside.
+            () signed distance, same dtype as ``x``; negative inside, positive outside; NaN
+            when ``x`` has a NaN coordinate.
         """
         return self._sdf_jit(_point(x))
 
     def _sdf_world(self, x: jax.Array) -> jax.Array:
         x = x.astype(float_dtype(x))
-        return self._sdf_local(self.to_body(x)).astype(x.dtype)
+        return nan_at_nan(x, self._sdf_local(self.to_body(x)).astype(x.dtype))
 
     @functools.cached_property
     def _sdf_jit(self):
@@ -254,14 +271,16 @@ class Shape:
     def normal(self, x: ArrayLike) -> jax.Array:
         """Unit outward normal (3,) at ``x`` (3,): the normalised ``jax.grad`` of ``sdf``.
 
-        Where the gradient vanishes (e.g. the centre of a sphere) the zero vector is returned.
+        Where the gradient vanishes (e.g. the centre of a sphere) the zero vector is returned;
+        at a point with a NaN coordinate every component is NaN.
         """
         return self._normal_jit(_point(x))
 
     def _normal_world(self, x: jax.Array) -> jax.Array:
-        g = jax.grad(self._sdf_world)(x.astype(float_dtype(x)))
+        x = x.astype(float_dtype(x))
+        g = jax.grad(self._sdf_world)(x)
         n = safe_norm(g)
-        return g / jnp.where(n > 0, n, 1)
+        return nan_at_nan(x, g / jnp.where(n > 0, n, 1))
 
     @functools.cached_property
     def _normal_jit(self):

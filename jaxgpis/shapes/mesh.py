@@ -20,14 +20,17 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from jaxgpis.numerics import float_dtype, safe_norm, safe_sqrt
-from jaxgpis.shapes.base import Shape, check_positive, frozen_array
+from jaxgpis.shapes.base import Shape, check_positive, frozen_array, nan_at_nan
 
 __all__ = [
     "EXACT_MAX_FACES",
     "Mesh",
     "build_distance_grid",
+    "VOLUME_RTOL",
     "closest_point_feature",
     "pseudo_normals",
+    "repair_mesh",
+    "signed_volume",
 ]
 
 EXACT_MAX_FACES = 2048
@@ -407,6 +410,7 @@ class Mesh(Shape):
         if np.any(area2 <= 1e-14 * scale**2):
             raise ValueError(f"mesh has {int(np.sum(area2 <= 1e-14 * scale**2))} degenerate faces")
         _check_closed(F, len(V))
+        _check_volume(tri, scale)
         if np.sum(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))) < 0:
             F = F[:, ::-1].copy()  # inward-facing: flip to outward
             tri = V[F]
@@ -545,7 +549,7 @@ class Mesh(Shape):
 
     def _exact_world(self, x: jax.Array) -> jax.Array:
         x = x.astype(float_dtype(x))
-        return self._exact_local(self.to_body(x)).astype(x.dtype)
+        return nan_at_nan(x, self._exact_local(self.to_body(x)).astype(x.dtype))
 
     @functools.cached_property
     def _exact_jit(self):
@@ -599,6 +603,26 @@ class Mesh(Shape):
         """Total surface area."""
         return float(np.sum(self._area))
 
+    @property
+    def volume(self) -> float:
+        """Enclosed volume (positive: the faces are stored outward)."""
+        return signed_volume(self.vertices, self.faces)
+
+    @classmethod
+    def repaired(cls, vertices: ArrayLike, faces: ArrayLike, **pose: Any) -> Mesh:
+        """A ``Mesh`` of an almost-valid surface after :func:`repair_mesh` (duplicate vertices
+        merged, degenerate and duplicate faces dropped, small holes filled, winding made
+        consistent and outward).
+
+        Raises:
+            ValueError: what the repair could not fix, as :class:`Mesh` reports it.
+        """
+        V, F = repair_mesh(vertices, faces)
+        try:
+            return cls(V, F, **pose)
+        except ValueError as err:
+            raise ValueError(f"the mesh is invalid even after repair_mesh: {err}") from None
+
     @classmethod
     def from_trimesh(cls, mesh: Any, **pose: Any) -> Mesh:
         """Builds a ``Mesh`` from a ``trimesh.Trimesh`` (its vertices and faces).
@@ -608,7 +632,7 @@ class Mesh(Shape):
         return cls(np.asarray(mesh.vertices), np.asarray(mesh.faces), **pose)
 
     @classmethod
-    def from_file(cls, path: str | Path, **pose: Any) -> Mesh:
+    def from_file(cls, path: str | Path, repair: bool = False, **pose: Any) -> Mesh:
         """Loads a mesh file (OBJ, STL, PLY, OFF, GLB, ...) with trimesh.
 
         Duplicate vertices are merged on load (STL stores each triangle's corners separately),
@@ -616,11 +640,14 @@ class Mesh(Shape):
 
         Args:
             path: the file.
+            repair: apply :func:`repair_mesh` before the checks (merge vertices, drop
+                degenerate faces, fill small holes, fix the winding).
             **pose: ``position`` and ``rotation`` (and ``exact``, ``band``, ``cell``).
 
         Raises:
-            ValueError: if the file is missing, holds no triangles, or trimesh fails to read it
-                (the message names the file and trimesh's error).
+            ValueError: if the file is missing, holds no triangles, trimesh fails to read it,
+                or the mesh is not a valid closed solid (the message names the file and the
+                reason).
         """
         trimesh = _import_trimesh()
         path = Path(path)
@@ -632,12 +659,73 @@ class Mesh(Shape):
             raise ValueError(f"cannot load mesh file {path}: {type(err).__name__}: {err}") from err
         if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
             raise ValueError(f"{path} holds no triangle mesh")
-        return cls.from_trimesh(loaded, **pose)
+        return _checked_file_mesh(cls, path, loaded, repair, pose)
 
     def to_trimesh(self, world: bool = True) -> Any:
         """The mesh as a ``trimesh.Trimesh``, in world coordinates unless ``world=False``."""
         V = self.vertices @ self.rotation.T + self.position if world else self.vertices
         return _import_trimesh().Trimesh(V, self.faces, process=False)
+
+
+# ----------------------------------------------------------------------------------------------
+# validity beyond the topology, and the documented repair (trimesh)
+
+VOLUME_RTOL = 1e-9
+"""A closed mesh must enclose a volume above ``VOLUME_RTOL * extent**3`` (extent: the longest
+side of its bounding box); a flat "closed" mesh (coplanar vertices) is refused."""
+
+
+def signed_volume(V: np.ndarray, F: np.ndarray) -> float:
+    """The signed volume of a closed triangle mesh (positive for outward faces)."""
+    tri = np.asarray(V, np.float64)[np.asarray(F)]
+    return float(np.sum(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))) / 6)
+
+
+def _check_volume(tri: np.ndarray, extent: float) -> None:
+    """Raises ValueError for a closed mesh that encloses (almost) no volume."""
+    vol = abs(float(np.sum(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])))) / 6)
+    if not vol > VOLUME_RTOL * extent**3:
+        raise ValueError(
+            f"mesh encloses no volume ({vol:.3g}, extent {extent:.3g}): a closed mesh must "
+            f"bound a solid of volume > {VOLUME_RTOL:g} * extent^3 (flat or collapsed mesh)"
+        )
+
+
+def repair_mesh(vertices: ArrayLike, faces: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """The documented repair of an almost-valid mesh, with trimesh (the ``[mesh]`` extra).
+
+    In this order: merge duplicate vertices (exactly equal positions), drop degenerate
+    (zero-area) and duplicate faces and unreferenced vertices, fill holes that one planar
+    patch closes (``trimesh.repair.fill_holes``), make the winding consistent and outward
+    (``trimesh.repair.fix_normals``). What it cannot fix (large holes, non-manifold edges,
+    self-intersections) is left for :class:`Mesh` to refuse.
+
+    Returns:
+        ``(vertices, faces)`` as float64 / int64 arrays.
+    """
+    trimesh = _import_trimesh()
+    tm = trimesh.Trimesh(
+        np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False
+    )
+    tm.merge_vertices(merge_tex=True, merge_norm=True)
+    tm.update_faces(tm.nondegenerate_faces())
+    tm.update_faces(tm.unique_faces())
+    tm.remove_unreferenced_vertices()
+    trimesh.repair.fill_holes(tm)
+    trimesh.repair.fix_normals(tm, multibody=True)
+    return np.asarray(tm.vertices, np.float64), np.asarray(tm.faces, np.int64)
+
+
+def _checked_file_mesh(cls, path: Path, loaded: Any, repair: bool, pose: dict) -> Mesh:
+    """``Mesh`` of a loaded file; a validity error names the file and suggests the repair."""
+    V, F = np.asarray(loaded.vertices), np.asarray(loaded.faces)
+    if repair:
+        V, F = repair_mesh(V, F)
+    try:
+        return cls(V, F, **pose)
+    except ValueError as err:
+        hint = "" if repair else " (Mesh.from_file(..., repair=True) may fix it)"
+        raise ValueError(f"mesh file {path}: {err}{hint}") from None
 
 
 def _check_closed(F: np.ndarray, n_vertices: int) -> None:

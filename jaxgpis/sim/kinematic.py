@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -58,6 +59,14 @@ from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module sinc
 )
 from jaxgpis.strategies import policies
 from jaxgpis.strategies.policies import Observation, Plan, PlanKind, Policy
+
+FLOAT32_RESOLUTION_RATIO = 0.1
+"""In float32, :func:`explore` refuses an object whose coordinates are resolved more coarsely
+than ``FLOAT32_RESOLUTION_RATIO * spacing``: the rule is ``eps32 * max|x| > 0.1 * spacing``
+over the workspace bounds (``eps32 = 1.19e-7``), i.e. farther than about 8.4 km from the origin
+at the default 1 cm spacing. Measured (``benchmarks/results/float32_offset.json``): the
+Hausdorff error of a float32 run grows once the coordinates' resolution nears the spacing.
+Enable float64 or move the world frame near the object."""
 
 _MAX_WAYPOINTS = 512
 _MAX_IDLE_PLANS = 3  # plans in a row without travel before a run gives up ("stalled")
@@ -130,6 +139,8 @@ class Recorder:
         values = (travel, int(run.state.n), U, H, C, A)
         for k, v in zip(self.hist, values, strict=True):
             self.hist[k].append(v)
+        if run.on_checkpoint is not None:
+            run.on_checkpoint(dict(zip(self.hist, values, strict=True)))
         if run.progress:
             print(
                 f"  [{run.strategy:>13}] travel {travel:5.2f}/{run.budget:.2f} m  "
@@ -145,9 +156,10 @@ class Run:
     """The idealised world of one run: the true shape, the data, the probe, travel, sensing and
     the model events (prior re-fits); :func:`drive` executes a policy's plans in it."""
 
-    def __init__(self, shape, strategy, params, cfg, budget, seed, progress):
+    def __init__(self, shape, strategy, params, cfg, budget, seed, progress, on_checkpoint=None):
         self.shape, self.strategy, self.cfg, self.budget = shape, strategy, cfg, budget
         self.params, self.progress, self.seed = params, progress, seed
+        self.on_checkpoint = on_checkpoint
         self.rng = np.random.default_rng(seed)
         self.bounds = shape.bounds(margin=cfg.margin)
         rows = cfg.rows_per_contact
@@ -165,6 +177,7 @@ class Run:
                 f"{MAX_ROWS}: lower budget or raise spacing"
             )
         dtype = jnp.result_type(float)
+        check_float32_resolution(self.bounds, cfg.spacing, dtype)
         self.state = gpis.init(params, self.capacity, 3, dtype, gradients=cfg.normals != "none")
         self.path: list[np.ndarray] = []
         self.contact: list[bool] = []
@@ -347,6 +360,23 @@ class Run:
         )
 
 
+def check_float32_resolution(bounds: np.ndarray, spacing: float, dtype) -> None:
+    """Refuse a float32 run whose coordinates are too coarse for the spacing (see
+    :data:`FLOAT32_RESOLUTION_RATIO`)."""
+    if jnp.dtype(dtype) != jnp.float32:
+        return
+    far = float(np.abs(bounds).max())
+    resolution = float(jnp.finfo(jnp.float32).eps) * far
+    if resolution > FLOAT32_RESOLUTION_RATIO * spacing:
+        raise ValueError(
+            f"explore: in float32 the coordinates of this workspace (up to {far:.3g} m from the "
+            f"origin) are resolved to {resolution:.3g} m, coarser than "
+            f"{FLOAT32_RESOLUTION_RATIO:g} * spacing = {FLOAT32_RESOLUTION_RATIO * spacing:.3g} m: "
+            "enable float64 (jax.config.update('jax_enable_x64', True)), place the object "
+            "nearer the origin, or raise spacing"
+        )
+
+
 def _padded(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rows padded to a power of two (>= 64) with a validity mask: few compilations."""
     n = len(X)
@@ -431,6 +461,7 @@ def explore(
     config: ExploreConfig | None = None,
     acquisition: Acquisition = variance,
     progress: bool = False,
+    on_checkpoint: Callable[[dict], None] | None = None,
     **overrides,
 ) -> ExploreResult:
     """Explore ``shape`` with one strategy until ``budget`` metres of travel are spent.
@@ -446,10 +477,19 @@ def explore(
         acquisition: ``a(state, x)`` for greedy/global (variance by default; e.g.
             :func:`jaxgpis.acquisition.normal_finding`).
         progress: print a line per checkpoint.
+        on_checkpoint: ``f(row)`` called at every checkpoint as it is recorded, with ``row`` a
+            dict of the histories' new entries (``travel``, ``n_points``, ``uncertainty``,
+            ``hausdorff``, ``chamfer``, ``normal_error``): e.g. to log a long run to disk as it
+            goes. An observer: it never changes the run.
 
     Returns:
         An :class:`ExploreResult`; ``status == "no_contact"`` (with empty histories and a message)
         if the start ray never meets the object.
+
+    Raises:
+        ValueError: bad settings (naming the field), a run beyond ``MAX_ROWS``, a start point
+            inside the object, or a float32 run too far from the origin
+            (:data:`FLOAT32_RESOLUTION_RATIO`), all before the exploration starts.
     """
     if isinstance(strategy, str) and strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; use one of {STRATEGIES}")
@@ -465,7 +505,7 @@ def explore(
         if isinstance(key, int)
         else (0 if key is None else int(jax.random.randint(key, (), 0, 2**31 - 1)))
     )
-    run = Run(shape, name, params, cfg, float(budget), seed, progress)
+    run = Run(shape, name, params, cfg, float(budget), seed, progress, on_checkpoint)
     p = run.approach()
     if p is None:
         return run.result(
