@@ -25,6 +25,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 OFFSETS = (0.0, 1e2, 1e3, 1e4, 1e5, 1e6)
+TIMEOUT = 900  # seconds per run (wall; the runs at 1 m budget take ~1 min on a loaded machine)
 
 
 def one(offset: float, x64: bool, budget: float) -> dict:
@@ -54,18 +55,31 @@ def main() -> int:
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     for x64 in (False, True):
         for off in OFFSETS:
-            p = subprocess.run(
-                [sys.executable, __file__, "--one", str(off), "1" if x64 else "0", str(budget)],
-                capture_output=True, text=True, env=env, cwd=ROOT,
-            )  # fmt: skip
-            row = json.loads(p.stdout.strip().splitlines()[-1]) if p.returncode == 0 else {
-                "offset_m": off, "x64": x64, "status": "crashed", "error": p.stderr[-300:]
-            }  # fmt: skip
+            t = time.perf_counter()
+            try:
+                p = subprocess.run(
+                    [sys.executable, __file__, "--one", str(off), "1" if x64 else "0", str(budget)],
+                    capture_output=True, text=True, env=env, cwd=ROOT, timeout=TIMEOUT,
+                )  # fmt: skip
+                row = json.loads(p.stdout.strip().splitlines()[-1]) if p.returncode == 0 else {
+                    "offset_m": off, "x64": x64, "status": "crashed", "error": p.stderr[-300:]
+                }  # fmt: skip
+            except subprocess.TimeoutExpired:
+                row = {"offset_m": off, "x64": x64, "status": f"not finished in {TIMEOUT} s"}
+                row["seconds"] = time.perf_counter() - t
             rows.append(row)
             print(row, flush=True)
     payload = {
         "what": "greedy exploration of the paper's box placed offset_m from the origin along x",
-        "settings": {"budget_m": budget, "spacing_m": 0.01, "mesh_resolution": 32, "seed": 0},
+        "settings": {
+            "budget_m": budget,
+            "spacing_m": 0.01,
+            "mesh_resolution": 32,
+            "seed": 0,
+            "strategy": "greedy",
+            "model": "paper",
+            "timeout_s": TIMEOUT,
+        },  # fmt: skip
         "eps_float32": 1.1920929e-07,
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
         "load_average": os.getloadavg(),

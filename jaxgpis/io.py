@@ -5,8 +5,10 @@ write goes through :func:`atomic_write`: the data go to a temporary file in the 
 is flushed, fsync'd and then renamed over the target with ``os.replace`` (atomic on POSIX and
 Windows), so a reader sees either the old file or the complete new one, never a partial file.
 
-The run log (:func:`append_jsonl`) is the resume point of ``jaxgpis explore``: one JSON object
-per finished run, appended and fsync'd as each run completes. :func:`read_jsonl` ignores a
+The run log (:func:`append_jsonl`) is the resume point of ``jaxgpis explore`` and of
+``benchmarks/shapes.py``: one JSON object per checkpoint (``"kind": "checkpoint"``) and per
+finished run (``"kind": "run"``), appended and fsync'd as each is taken, so a killed run keeps
+every checkpoint it completed. :func:`read_jsonl` ignores a
 trailing line that was cut off by a kill (no final newline) and raises on garbage elsewhere.
 """
 

@@ -78,7 +78,13 @@ def test_explore_writes_every_file(explored):
     assert {(r["strategy"], r["seed"]) for r in hist} == {
         (s, k) for s in ("random_probe", "active_probe") for k in "01"
     }
-    assert len(read_jsonl(explored / "runs.jsonl")) == 4
+    log = read_jsonl(explored / "runs.jsonl")
+    assert [r["kind"] for r in log].count("run") == 4
+    # every checkpoint of every run is logged before the run's record, with its metrics
+    for run in (r for r in log if r["kind"] == "run"):
+        cps = [r for r in log if r["kind"] == "checkpoint" and r["seed"] == run["seed"]]
+        cps = [r for r in cps if r["strategy"] == run["strategy"]]
+        assert [r["travel"] for r in cps] == run["travel"] and len(cps) >= 3
     assert np.load(explored / f"{tag}_truth_points.npy").shape == (3000, 3)
     # no temporary files left behind by the atomic writes
     assert not [p for p in explored.rglob(".*") if p.is_file()]

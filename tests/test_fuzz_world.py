@@ -542,8 +542,9 @@ def _bench_module():
 
 def test_benchmark_shapes_keeps_checkpoints_of_a_cut_off_run_and_resumes(tmp_path, monkeypatch):
     """The fast variant of the SIGKILL test: the benchmark dies (an exception no handler
-    catches) right after the first checkpoint of its only run is logged; the log keeps it,
-    ``--resume`` reruns the run, and the rows equal those of an uninterrupted run."""
+    catches) right after the last checkpoint of its only run is logged, before the run's own
+    record; the log keeps every checkpoint (the numbers of an uninterrupted run), ``--resume``
+    reruns the run, and its rows are those numbers again."""
     bench = _bench_module()
     argv = ["--objects", "box", "--strategies", "random_probe", "--models", "paper"]
     argv += ["--seeds", "1", "--budget", "0.4", "--checkpoints", "0.2", "0.4"]
@@ -552,19 +553,24 @@ def test_benchmark_shapes_keeps_checkpoints_of_a_cut_off_run_and_resumes(tmp_pat
 
     def dying(path, record):
         real(path, record)
-        if record.get("kind") == "checkpoint":
+        if record.get("kind") == "checkpoint" and record["travel"] >= 0.4 - 1e-9:
             raise _Killed
 
     monkeypatch.setattr(bench, "append_jsonl", dying)
     with pytest.raises(_Killed):
         bench.main([*argv, "--tag", "k"])
     kept = read_jsonl(tmp_path / "k_runs.jsonl")
-    assert [r["kind"] for r in kept] == ["checkpoint"] and kept[0]["travel"] == 0.0
+    assert {r["kind"] for r in kept} == {"checkpoint"} and len(kept) >= 2
+    assert not (tmp_path / "k.json").exists()
     monkeypatch.setattr(bench, "append_jsonl", real)
     bench.main([*argv, "--tag", "k", "--resume"])
-    bench.main([*argv, "--tag", "r"])
-    a, b = (json.loads((tmp_path / f"{t}.json").read_text()) for t in "kr")
-    assert a["rows"] == b["rows"] and len(a["rows"]) == 3
     log = read_jsonl(tmp_path / "k_runs.jsonl")
-    assert json.dumps(log[1]) == json.dumps(kept[0])  # the rerun measured it again, the same
-    assert [r["kind"] for r in log] == ["checkpoint"] * 4 + ["run"]
+    assert json.dumps(log[len(kept) : 2 * len(kept)]) == json.dumps(kept)  # measured again
+    run = log[-1]
+    assert run["kind"] == "run" and len(log) == 2 * len(kept) + 1
+    # the run's numbers at 0.4 m: the kept checkpoints interpolated as ExploreResult.at does
+    t = [r["travel"] for r in kept]
+    last = {k: float(np.interp(0.4, t, [r[k] for r in kept])) for k in ("hausdorff", "chamfer")}
+    assert {k: run["at"]["0.4"][k] for k in last} == last
+    rows = json.loads((tmp_path / "k.json").read_text())["rows"]
+    assert rows[1]["hausdorff_m"]["median"] == last["hausdorff"]

@@ -7,7 +7,12 @@ a rotation matrix *world_from_body*; a world point ``x`` maps to the body frame 
 * ``sdf(x)`` takes one point (3,) and returns a scalar of the same floating dtype; it is pure
   ``jax.numpy`` (works under ``jit``, ``vmap`` and ``grad``), negative inside the material, zero on
   the surface and positive outside. Norms are "safe" (zero gradient instead of NaN where a norm
-  vanishes), so ``jax.grad(sdf)`` is finite everywhere.
+  vanishes), so ``jax.grad(sdf)`` is finite everywhere. A point with a NaN coordinate gets a NaN
+  distance and a NaN normal (never a plausible number).
+* Constructors refuse non-finite, non-positive or wrongly shaped dimensions with a
+  ``ValueError`` naming the argument; ``Mesh`` also refuses open, non-manifold, inconsistently
+  oriented, degenerate or zero-volume meshes (``Mesh.repaired`` / ``repair_mesh`` fix the
+  common defects with trimesh).
 * ``sdf`` is the exact Euclidean signed distance for ``Box``, ``Sphere``, ``Cylinder``, ``Torus``,
   ``Bowl`` (its elliptic profile's closest point by a polyline search and Newton steps),
   ``Ellipsoid`` (closest point by bisection on the Lagrange multiplier, exact to rounding) and

@@ -125,7 +125,13 @@ class ExploreConfig:
     def __post_init__(self):
         c = functools.partial(_check, "ExploreConfig")
         c("alpha", self.alpha, lo=0.0, lo_open=True)
-        c("spacing", self.spacing, lo=MIN_SPACING)
+        try:
+            c("spacing", self.spacing, lo=MIN_SPACING)
+        except ValueError as e:
+            raise ValueError(
+                f"{e} (every metre of travel takes 1/spacing GP rows and the factor grows with "
+                f"their square: a run is limited to MAX_ROWS = {MAX_ROWS} rows)"
+            ) from None
         c("free_min_distance", self.free_min_distance, lo=0.0)
         c("approach_length", self.approach_length, lo=self.free_min_distance, lo_open=True)
         c("lift_cost", self.lift_cost, lo=0.0)
