@@ -5,8 +5,10 @@
 (``--physics mjx|c``), and writes the learned surfaces (PLY with per-vertex variance colours,
 OBJ), the paths, Fig. 3e/3f, a summary JSON and a CSV history; physics runs also write the scene
 and each run's joint trajectory, which ``replay`` plays in the MuJoCo viewer (or checks
-headless). Each finished run is appended to ``OUT/runs.jsonl`` as it completes, so ``--resume``
-continues a killed run. ``report`` turns such a folder into one self-contained HTML page and
+headless). Every checkpoint's metrics (idealised runs) and then each finished run are appended
+(fsync'd) to ``OUT/runs.jsonl`` as they are taken, so a killed run keeps them and ``--resume``
+continues it: finished runs are reused, a run cut off mid-way is run again from its start (same
+seed, same numbers). ``report`` turns such a folder into one self-contained HTML page and
 ``scene`` writes the MuJoCo scene of an object. Also runnable as ``python -m jaxgpis.cli``.
 
 Bad arguments are argparse errors (exit status 2, a message naming the argument), found before
@@ -244,7 +246,10 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
     from jaxgpis import experiments
 
     runs_dir = args.out / "runs"
-    done = experiments.finished_runs(records, runs_dir)
+    try:
+        done = experiments.finished_runs(records, runs_dir)
+    except FileFormatError as e:
+        ap.error(f"argument --resume: {e}")
     done = {k: v for k, v in done.items() if k[0] in strategies and k[1] in seeds}
     total = len(strategies) * len(seeds)
     bar = Progress(total, len(done), args.quiet)
@@ -258,6 +263,9 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
         append_jsonl(args.out / RUN_LOG, experiments.save_run(result, runs_dir, seed))
         bar.step(f"{strat}, seed {seed}: {result.status}")
 
+    def checkpoint(strat, seed, row):  # each checkpoint on disk as it is taken
+        append_jsonl(args.out / RUN_LOG, experiments.checkpoint_record(strat, seed, row))
+
     t0 = time.perf_counter()
     results = experiments.compare(
         shape,
@@ -268,6 +276,7 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
         done,
         finished,
         explore_fn=explore_fn if physics is not None else None,
+        on_checkpoint=checkpoint if physics is None else None,
         **over,
     )
     end = args.budget

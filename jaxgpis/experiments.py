@@ -9,6 +9,7 @@ it back exactly (the resume point of ``jaxgpis explore``).
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -48,6 +49,7 @@ def compare(
     done: dict[tuple[str, int], ExploreResult] | None = None,
     callback: Callable[[str, int, ExploreResult], None] | None = None,
     explore_fn: Callable[..., ExploreResult] | None = None,
+    on_checkpoint: Callable[[str, int, dict], None] | None = None,
     **config,
 ) -> dict[tuple[str, int], ExploreResult]:
     """Run every strategy for every seed (same start direction per seed for all strategies).
@@ -65,6 +67,8 @@ def compare(
         explore_fn: the simulator, called like :func:`~jaxgpis.sim.kinematic.explore`
             (``shape, strategy, budget=, key=, start_direction=, progress=, **config``); default
             the idealised one (the CLI passes a physics loop here).
+        on_checkpoint: ``f(strategy, seed, row)`` called at every checkpoint of every new run
+            as it is recorded (``row``: see :func:`~jaxgpis.sim.kinematic.explore`).
         **config: :class:`~jaxgpis.sim.kinematic.ExploreConfig` fields.
 
     Returns:
@@ -73,6 +77,12 @@ def compare(
     out = {}
     done = done or {}
     fixed_direction = config.pop("start_direction", None)
+
+    def hook(strat, seed):  # only simulators that log checkpoints get the argument
+        if on_checkpoint is None:
+            return {}
+        return {"on_checkpoint": functools.partial(on_checkpoint, strat, seed)}
+
     for seed in seeds:
         for strat in strategies:
             if (strat, seed) in done:
@@ -91,6 +101,7 @@ def compare(
                 key=seed,
                 start_direction=fixed_direction or start_direction(seed),
                 progress=progress,
+                **hook(strat, seed),
                 **config,
             )
             if progress:
@@ -386,6 +397,7 @@ def save_run(result: ExploreResult, folder: Path, seed: int) -> dict:
                 arrays[f"mesh_{k}"] = np.asarray(v)
     atomic_write(folder / name, lambda tmp: np.savez(tmp, **arrays))
     return {
+        "kind": "run",
         "strategy": result.strategy,
         "seed": int(seed),
         "status": result.status,
@@ -432,6 +444,26 @@ def load_run(record: dict, folder: Path) -> ExploreResult:
         raise FileFormatError(f"cannot read the finished run {path}: {e}") from None
 
 
+def checkpoint_record(strategy: str, seed: int, row: dict) -> dict:
+    """The run-log record of one checkpoint (``kind: "checkpoint"``), for
+    :func:`~jaxgpis.io.append_jsonl`: the strategy, the seed and the checkpoint's metrics."""
+    return {"kind": "checkpoint", "strategy": strategy, "seed": int(seed), **row}
+
+
 def finished_runs(records: Iterable[dict], folder: Path) -> dict[tuple[str, int], ExploreResult]:
-    """``{(strategy, seed): result}`` of run-log records (a later record of a run wins)."""
-    return {(r["strategy"], int(r["seed"])): load_run(r, folder) for r in records}
+    """``{(strategy, seed): result}`` of the finished runs in run-log records (a later record of
+    a run wins; checkpoint records of runs killed before they finished are skipped).
+
+    Raises:
+        FileFormatError: a record lacks its strategy or seed, or its npz file is unreadable.
+    """
+    out = {}
+    for r in records:
+        if r.get("kind", "run") != "run":
+            continue
+        try:
+            key = (str(r["strategy"]), int(r["seed"]))
+        except (KeyError, TypeError, ValueError):
+            raise FileFormatError(f"a run-log record without strategy and seed: {r}") from None
+        out[key] = load_run(r, folder)
+    return out
