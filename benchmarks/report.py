@@ -24,12 +24,12 @@ import argparse
 import difflib
 import json
 import math
-import os
 import re
 import sys
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
+
+from jaxgpis.io import atomic_write
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -446,10 +446,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 1
     if new != old:
-        fd, tmp = tempfile.mkstemp(dir=args.readme.parent, prefix=".README.", suffix=".md")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(new)
-        os.replace(tmp, args.readme)
+        atomic_write(args.readme, new)
         print(f"report.py: rewrote the tables of {args.readme}")
     else:
         print(f"report.py: {args.readme} is up to date")

@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 
 import jaxgpis as gp  # noqa: E402
 from jaxgpis import experiments, shapes  # noqa: E402
+from jaxgpis.io import atomic_write  # noqa: E402
 from jaxgpis.sim import ideal, kinematic  # noqa: E402
 
 small = os.environ.get("JAXGPIS_EXAMPLES_SMALL") == "1"
@@ -70,5 +71,5 @@ ax.set_ylabel("length scale l [m]")
 ax.set_title(f"box, greedy, {budget:g} m: RMS mean on the surface\n(median of {n_seeds} seeds)")
 fig.colorbar(im, ax=ax)
 fig.tight_layout()
-fig.savefig(out, dpi=100)
+atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=100))
 print(f"wrote {out}")
