@@ -1,14 +1,19 @@
 """Throughput of physics exploration runs: batched MJX (jaxgpis.sim.physics.mjx_loop) vs the same
 runs one after another on C MuJoCo with the same controller (jaxgpis.sim.physics.c_loop).
 
-Two scenes: the probe on a 0.2 m box (paper sec. VII-A) and the 7-joint arm on the salad bowl
-(upside down, restricted above 2 cm below its top by eq. 32; sec. VII-B). For each it reports
-simulated seconds per wall second and exploration runs per minute for MJX batch sizes 1, 8, 32,
-128 (``--quick``: 1, 8, 32 and shorter runs) beside the C loop, compile time separately, and
-where the time goes: for the C loop the share of ``mj_step``, of the jitted controller calls
-(timed alone, same call counts) and the Python glue; for MJX the cost per env-step at each batch
-size and of ``mjx.step`` alone. Writes ``benchmarks/results/rollout_throughput.json`` with the
-machine's load averages (other jobs may share the 2 cores).
+Two scenes: the probe on a 0.2 m box (paper sec. VII-A) and the 7-joint arm on the upright salad
+bowl (restricted above 3 cm below its rim by eq. 32, ``arm_config``; sec. VII-B). For each it
+reports simulated seconds per wall second and exploration runs per minute for MJX batch sizes 1,
+8, 32, 64, 128 (``--quick``: 1, 8, 32 and shorter runs) beside the C loop, compile time
+separately, and where the time goes.
+
+The C loop is the one a careful user writes: the 1 kHz PD law in host NumPy between ``mj_step1``
+and ``mj_step2`` (``rollout_c(pd="numpy")``, the default), the 100 Hz IK and the 5 Hz GP tick as
+jitted calls. The naive version that calls the jitted PD at every physics step
+(``pd="jax"``) is timed too. Its breakdown: ``mj_step`` alone, the host PD alone, the jitted IK
+and 5 Hz calls alone (same call counts), the rest is Python glue (contact sensing, statistics).
+Writes ``benchmarks/results/rollout_throughput.json`` with the machine's load averages (other
+jobs share the 2 cores: compare ratios within one run).
 
     python benchmarks/rollout_throughput.py [--quick] [--x64] [--robot probe|arm|both]
 """
@@ -29,7 +34,6 @@ from _common import Bench, compile_seconds, print_table  # noqa: E402
 
 
 def _scene_and_config(robot: str, duration: float):
-    import numpy as np
 
     from jaxgpis.shapes import Bowl, Box
     from jaxgpis.sim.physics.config import RolloutConfig, arm_config
@@ -38,11 +42,12 @@ def _scene_and_config(robot: str, duration: float):
     if robot == "probe":
         scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
         return scene, RolloutConfig(duration=duration), "probe on a 0.2 m box"
-    dome = Bowl(rotation=np.diag([1.0, -1.0, -1.0]))
-    scene = make_scene(dome, "arm", arm_home_height=0.03)
-    top = float(scene.shape.bounds()[1][2])
-    cfg = arm_config(scene, z_limit=top - 0.02, duration=duration)
-    return scene, cfg, "arm on the bowl (upside down), z_limit = top - 2 cm"
+    bowl = Bowl()
+    scene = make_scene(bowl, "arm", arm_home_height=0.03)
+    top = float(bowl.bounds()[1][2])
+    rim = (0.0, -(bowl.diameter / 2 - bowl.thickness / 2), top)
+    cfg = arm_config(scene, z_limit=top - 0.03, target=rim, duration=duration)
+    return scene, cfg, "arm on the upright bowl from its rim, z_limit = top - 3 cm"
 
 
 def _configs(base, b: int):
@@ -53,17 +58,20 @@ def _configs(base, b: int):
 
 
 def _c_breakdown(scene, cfg, n_steps: int) -> dict[str, float]:
-    """Wall time of the C loop's parts for one run: ``mj_step`` alone (constant control) and the
-    jitted controller pieces alone, called as often as in a run with the same arguments."""
+    """Wall time of the C loop's parts for one run: ``mj_step`` alone (constant control), the
+    host PD alone (with ``mj_step1``/``mj_step2`` and, for the arm, ``mj_jacSite``: what the loop
+    does per step besides sensing) and the jitted 100 Hz / 5 Hz calls alone, as often as in a
+    run."""
     import jax.numpy as jnp
     import mujoco
     import numpy as np
 
-    from jaxgpis.control import limit_force_init
     from jaxgpis.sim.physics.c_loop import jitted_controller
     from jaxgpis.sim.physics.config import IK_EVERY, SLOW_EVERY
     from jaxgpis.sim.physics.core import robot_of
+    from jaxgpis.sim.physics.host_pd import HostPD
 
+    cfg = cfg.resolved(scene)
     m, d = scene.mj_model, scene.make_mj_data()
     t0 = time.perf_counter()
     for _ in range(n_steps):
@@ -74,36 +82,46 @@ def _c_breakdown(scene, cfg, n_steps: int) -> dict[str, float]:
     c = dataclasses.replace(cfg.as_arrays(dtype), duration=1.0, capacity=None)
     robot = robot_of(scene)
     ctl = jitted_controller(robot, cfg.gp_capacity(h))
-    init_j, slow_j, ik_j, pd_j = ctl.init, ctl.slow, ctl.ik, ctl.pd
-    slow, _ = init_j(c, jax.random.key(0))
+    slow, _ = ctl.init(c, jax.random.key(0))
     d = scene.make_mj_data()
-    q, qd = d.qpos[scene.qpos_adr].copy(), d.qvel[scene.dof_adr].copy()
-    lf, f = limit_force_init(dtype), np.zeros(3)
-    qs, qds, n = ik_j(slow, c, q)
-    u, lf = pd_j(q, qd, qs, qds, n, lf, f, c, h)
+    qa, da, act = scene.qpos_adr, scene.dof_adr, scene.actuator_ids
+    q = d.qpos[qa].copy()
+    f3 = np.zeros(3)
+    qs, qds, n = (np.asarray(a) for a in ctl.ik(slow, c, q, f3, f3))
+    hpd = HostPD(cfg, robot.n_joints, robot.kin is not None, h)
+    hpd.set_normal(n)
+    jp = np.zeros((3, m.nv))
+    z = 0.0
     t0 = time.perf_counter()
     for _ in range(n_steps):
-        u, lf = pd_j(q, qd, qs, qds, n, lf, f, c, h)
-        np.asarray(u)
-    pd_s = time.perf_counter() - t0
+        mujoco.mj_step1(m, d)
+        J = None
+        if robot.kin is not None:
+            mujoco.mj_jacSite(m, d, jp, None, scene.tip_site)
+            J = jp[:, da]
+        u, z = hpd(d.qpos[qa], d.qvel[da], qs, qds, z, f3, J)
+        d.ctrl[act] = u
+        mujoco.mj_step2(m, d)
+    pd_s = time.perf_counter() - t0 - step_s
     t0 = time.perf_counter()
     for _ in range(n_steps // IK_EVERY):
-        qs, qds, n = ik_j(slow, c, q)
-        np.asarray(qs)
+        r = ctl.ik(slow, c, q, f3, f3)
+        jax.device_get(r)
     ik_s = time.perf_counter() - t0
     x = np.asarray(robot.pos(jnp.asarray(q)))
-    slow_j(slow, c, x, f, np.zeros(3), scene.tip_radius)
+    ctl.slow(slow, c, x, f3, np.zeros(3), scene.tip_radius)
     t0 = time.perf_counter()
     for _ in range(n_steps // (IK_EVERY * SLOW_EVERY)):
-        s2, sensed = slow_j(slow, c, x, f, np.zeros(3), scene.tip_radius)
+        s2, sensed = ctl.slow(slow, c, x, f3, np.zeros(3), scene.tip_radius)
         bool(sensed)
     slow_s = time.perf_counter() - t0
     return dict(
         mj_step_s=step_s,
-        pd_calls_s=pd_s,
+        pd_host_s=max(pd_s, 0.0),
         ik_calls_s=ik_s,
         slow_calls_s=slow_s,
-        pd_call_us=1e6 * pd_s / n_steps,
+        pd_host_us_per_step=1e6 * max(pd_s, 0.0) / n_steps,
+        ik_call_us=1e6 * ik_s / (n_steps // IK_EVERY),
     )
 
 
@@ -138,7 +156,7 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
     from jaxgpis.sim.physics.mjx_loop import rollout_fn
 
     duration = 2.0 if args.quick else 4.0
-    batches = (1, 8, 32) if args.quick else (1, 8, 32, 128)
+    batches = (1, 8, 32) if args.quick else (1, 8, 32, 64, 128)
     n_c = 3 if args.quick else 6
     scene, base, title = _scene_and_config(robot, duration)
     n_steps = int(round(duration / scene.mj_model.opt.timestep))
@@ -149,35 +167,43 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
     t0 = time.perf_counter()
     rollout_c(scene, _configs(base, 1)[0], jax.random.key(0))
     c_warm = time.perf_counter() - t0
+    rollout_c(scene, _configs(base, 1)[0], jax.random.key(0), pd="jax")  # warm-up
 
-    def time_c() -> tuple[float, int, float]:
-        load = bench.check_load(f"{robot} C")[0]
+    def time_c(pd: str = "numpy", n: int = n_c) -> tuple[float, int, float]:
+        load = bench.check_load(f"{robot} C ({pd} PD)")[0]
         t0 = time.perf_counter()
-        runs = [rollout_c(scene, c, keys[i]) for i, c in enumerate(_configs(base, n_c))]
-        return (time.perf_counter() - t0) / n_c, sum(int(r.status) == 0 for r in runs), load
+        runs = [rollout_c(scene, c, keys[i], pd=pd) for i, c in enumerate(_configs(base, n))]
+        return (time.perf_counter() - t0) / n, sum(int(r.status) == 0 for r in runs), load
 
     c_before, c_ok, load_before = time_c()
+    c_naive, _, load_naive = time_c("jax", max(2, n_c // 2))
     c_wall = c_before
     br = _c_breakdown(scene, base, n_steps)
-    parts = br["mj_step_s"] + br["pd_calls_s"] + br["ik_calls_s"] + br["slow_calls_s"]
+    parts = br["mj_step_s"] + br["pd_host_s"] + br["ik_calls_s"] + br["slow_calls_s"]
     c_sps = duration / c_wall
     res["c"] = dict(
+        pd="numpy (HostPD between mj_step1 and mj_step2)",
         wall_per_run_before=c_before,
         load1_before=load_before,
         warmup_s=c_warm,
         n_ok=c_ok,
+        naive_jitted_pd_wall_per_run=c_naive,
+        naive_jitted_pd_sim_s_per_s=duration / c_naive,
+        naive_load1=load_naive,
         share_mj_step=br["mj_step_s"] / c_wall,
-        share_pd_calls=br["pd_calls_s"] / c_wall,
+        share_pd_host=br["pd_host_s"] / c_wall,
         share_ik_calls=br["ik_calls_s"] / c_wall,
         share_slow_calls=br["slow_calls_s"] / c_wall,
         share_python_glue=max(0.0, 1 - parts / c_wall),
-        pd_call_us=br["pd_call_us"],
+        pd_host_us_per_step=br["pd_host_us_per_step"],
+        ik_call_us=br["ik_call_us"],
         mj_step_only_sim_s_per_s=duration / br["mj_step_s"],
     )
     bench.progress(
-        f"{robot} C: {c_wall:.3f} s/run; mj_step {br['mj_step_s'] / c_wall:.1%}, jitted pd "
-        f"{br['pd_calls_s'] / c_wall:.1%} ({br['pd_call_us']:.0f} us/call), ik "
-        f"{br['ik_calls_s'] / c_wall:.1%}, 5 Hz {br['slow_calls_s'] / c_wall:.1%}"
+        f"{robot} C: {c_wall:.3f} s/run (naive jitted PD: {c_naive:.3f}); mj_step "
+        f"{br['mj_step_s'] / c_wall:.1%}, host pd {br['pd_host_s'] / c_wall:.1%} "
+        f"({br['pd_host_us_per_step']:.0f} us/step), ik {br['ik_calls_s'] / c_wall:.1%} "
+        f"({br['ik_call_us']:.0f} us/call), 5 Hz {br['slow_calls_s'] / c_wall:.1%}"
     )
     # --- MJX batched ---------------------------------------------------------------------------
     f, d0 = rollout_fn(scene, base, batched=True)
@@ -247,6 +273,19 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
             load1=f"{load_before:.1f}/{load_after:.1f}",
         )
     )
+    rows.append(
+        dict(
+            robot=robot,
+            backend="C MuJoCo seq, jitted PD",
+            batch=1,
+            compile_s=float("nan"),
+            wall_s=c_naive,
+            sim_s_per_s=duration / c_naive,
+            runs_per_min=60 / c_naive,
+            vs_C=f"{c_wall / c_naive:.2f}x",
+            load1=f"{load_naive:.1f}",
+        )
+    )
     for r in res["mjx"]:
         r["speedup_vs_c"] = r["sim_s_per_s"] / c_sps
         rows.append(
@@ -285,7 +324,7 @@ def main() -> None:
         quick=args.quick,
         x64=args.x64,
         robots=robots,
-        batches=(1, 8, 32) if args.quick else (1, 8, 32, 128),
+        batches=(1, 8, 32) if args.quick else (1, 8, 32, 64, 128),
         c_runs=3 if args.quick else 6,
         duration=2.0 if args.quick else 4.0,
     )

@@ -28,26 +28,36 @@ def test_default_duration_follows_from_the_scene():
     scene = make_scene(Sphere())
     cfg = RolloutConfig()
     assert cfg.duration is None
-    t = approach_time(scene, cfg.start_direction, cfg.v_approach)
-    # tip 0.3 m from the sphere (radius 0.15, tip 0.01): 0.29 m at 0.1 m/s, x 1.25 + 0.2 s
-    np.testing.assert_allclose(t, 1.25 * 0.29 / 0.1 + 0.2, rtol=1e-3)
-    assert cfg.resolved(scene).duration == pytest.approx(t + cfg.explore_time)
+    box = np.asarray(scene.shape.bounds())
+    kw = dict(v_contact=cfg.v_contact, slow_distance=cfg.slow_distance, box=box)
+    t = approach_time(scene, cfg.start_direction, cfg.v_approach, **kw)
+    # tip 0.3 m from the sphere (radius 0.15, tip 0.01): 0.29 m at 0.1 m/s, the last
+    # slow_distance D slowing down linearly to v_contact (the box face touches the sphere where
+    # the ray meets it), x 1.25 + 0.2 s
+    va, vc, D = cfg.v_approach, cfg.v_contact, cfg.slow_distance
+    T = (0.29 - D) / va + D * np.log(va / vc) / (va - vc)
+    np.testing.assert_allclose(t, 1.25 * T + 0.2, rtol=1e-3)
+    res = cfg.resolved(scene)
+    assert res.duration == pytest.approx(t + cfg.explore_time)
+    np.testing.assert_array_equal(res.approach_box, box)  # the scene's object bounds
     explicit = RolloutConfig(duration=2.0)
-    assert explicit.resolved(scene) is explicit  # an explicit duration is the total
+    assert explicit.resolved(scene).duration == 2.0  # an explicit duration is the total
     # a stacked batch takes its slowest approach
     from jaxgpis.sim.physics.config import stack_configs
 
     two = stack_configs([cfg, RolloutConfig(v_approach=0.05)])
-    assert two.resolved(scene).duration == pytest.approx(
-        approach_time(scene, cfg.start_direction, 0.05) + cfg.explore_time
+    two_r = two.resolved(scene)
+    assert two_r.duration == pytest.approx(
+        approach_time(scene, cfg.start_direction, 0.05, **kw) + cfg.explore_time
     )
+    assert two_r.approach_box.shape == (2, 2, 3)
 
 
 def test_default_scene_and_config_touch_and_explore(default_run):
     x64, res = default_run
     assert res.status_name() == "ok"
     t_after = res.t[-1] - res.first_contact_time
-    assert 3.0 < res.first_contact_time < 3.7 and t_after > 3.5
+    assert 3.0 < res.first_contact_time < 3.9 and t_after > 3.5
     assert res.contact_fraction >= 0.9
     assert res.travel[-1] > 0.15  # measured 0.34 m (f32) / 0.34 m (f64) in 4 s
     # it keeps moving: no 1 s window after the first second of sliding without travel

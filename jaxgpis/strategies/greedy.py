@@ -27,6 +27,7 @@ def greedy_direction(
     alpha: float = 0.04,
     fallback: jax.Array | None = None,
     rel_tol: float = 1e-3,
+    normal: jax.Array | None = None,
 ) -> jax.Array:
     """The optimal one-step query path direction ``d* = alpha P grad a / ||P grad a||`` (eq. 28).
 
@@ -43,12 +44,14 @@ def greedy_direction(
         rel_tol: the projected gradient counts as vanishing below ``rel_tol * ||grad a||``
             (e.g. right after the first contact, when the data lie on one line and the variance
             gradient is parallel to the normal; rounding then leaves an arbitrary direction).
+        normal: ``(3,)`` unit normal of the tangent plane to project onto; default the GPIS
+            normal ``n_F(x)`` (eq. 28). A robot that measures the contact normal may pass it.
 
     Returns:
         ``(3,)`` step; zeros if both the projected gradient and the fallback vanish.
     """
     g = jax.grad(acquisition, argnums=1)(state, x)
-    n = gpis.normal(state, x)
+    n = gpis.normal(state, x) if normal is None else normal
     P = tangent_projector(n)
     pg = P @ g
     norm = jnp.linalg.norm(pg)

@@ -59,8 +59,9 @@ def probe_controller_params() -> ControllerParams:
 @dataclasses.dataclass(frozen=True)
 class RolloutConfig:
     """One physics exploration run. Numeric fields are pytree leaves (sweepable with vmap; see
-    ``stack_configs``); ``duration``, ``explore_time``, ``stall_window``, ``capacity``,
-    ``kernel``, ``max_substeps``, ``acquisition``, ``n_desired``, ``height_c`` are static.
+    ``stack_configs``); ``duration``, ``explore_time``, ``stall_window``, ``impact_window``,
+    ``capacity``, ``kernel``, ``max_substeps``, ``acquisition``, ``height_c`` and
+    ``normal_source`` are static.
 
     Length of a run: by default (``duration=None``) the run is the approach plus
     ``explore_time`` seconds of exploration: the approach time follows from the scene (the tip's
@@ -79,7 +80,26 @@ class RolloutConfig:
         alpha: greedy step length (m), eq. 28.
         length_scale, noise, prior_mean: GPIS hyperparameters.
         start_direction: (3,) direction along which the object lies (needn't be unit).
-        v_approach: approach speed along it before the first contact (m/s).
+        v_approach: approach speed along it before the first contact, far from the object
+            (m/s).
+        v_contact: approach speed at the predicted surface (m/s): within ``slow_distance`` of
+            ``approach_box`` the approach slows down linearly from ``v_approach`` to this, so
+            that the first impact stays near ``f_max`` (the impulse is the tip's effective
+            mass times this speed; :mod:`~jaxgpis.sim.physics.core`, ``approach_speed``).
+        slow_distance: width of that slow-down zone outside the predicted surface (m).
+        touch_force: the approach is over (guarded move) once the filtered force exceeds this
+            (N, below ``contact_threshold``): from then on the tip holds its tangential position
+            and presses at the controller's ``v_n`` until the next 5 Hz tick records the
+            contact. Without it an approach slower than ``contact_threshold / kd`` would never
+            press hard enough to be sensed.
+        approach_box: (2, 3) the robot's prior of where the object is (an axis-aligned box,
+            lower and upper corner, m); its boundary is the predicted surface of the approach
+            (before the first contact the paper's GP, prior mean 1 and only free-space data,
+            predicts no surface). None: the scene's object bounds (``scene.shape.bounds()``,
+            the workspace the host-side planners get too), filled in by :meth:`resolved`.
+        start_offset: (3,) offset of the tip's start from the scene's home position (m), e.g.
+            to approach from several directions in one batch (probe: exact, its slides are the
+            tip position; arm: one linearised IK step, good for a few cm).
         start_jitter: std of a random start offset of the tip (m), drawn from the run's key.
         contact_threshold: contact when the tip force norm exceeds it (N; paper: 1 N).
         free_margin: free-space samples only farther than this from the last contact (m).
@@ -110,13 +130,25 @@ class RolloutConfig:
             (static).
         stall_window: the window of the stall check [s] (static; judged only if the first
             contact is at least this long before the end).
+        impact_window: ``impact_force`` of the result is the peak filtered force during this
+            many seconds after the first touch [s] (static; 0.2 s covers the impact and the
+            build-up of the pressing force, not the chatter of the sliding that follows).
         capacity: GPIS capacity (static; default: one sample per 5 Hz tick, +8).
         kernel: GPIS kernel name (static).
         max_substeps: sub-steps of the projected reference (static).
         acquisition: ``"variance"`` (eq. 9, shape exploration) or ``"normal"`` (normal finding,
             eq. 30, with ``n_desired``) (static).
-        n_desired: (3,) desired normal of the normal-finding acquisition (static tuple).
+        n_desired: (3,) desired normal of the normal-finding acquisition (a leaf: it may differ
+            between the members of a batch, and a host-side driver may change it between
+            jitted segments, :mod:`~jaxgpis.sim.physics.normal_steps`).
         height_c: weight c of the height potential (static; paper: 100).
+        normal_source: the surface normal the controller's tasks use (static): ``"gp"`` (the
+            paper: the GPIS normal n_F, before the first contact ``-start_direction``) or
+            ``"sensed"`` (the last contact normal measured at the tip, as a tactile sensor or a
+            ball tip on a wrist F/T sensor gives it, from the first contact on; the GPIS still
+            plans the step). With the paper's l = 0.2 m the GPIS normal at a 6 mm bowl lip is
+            off by tens of degrees, so the ball slides over the lip and loses contact; the
+            sensed normal keeps it wrapped around the lip.
     """
 
     controller: ControllerParams = dataclasses.field(default_factory=probe_controller_params)
@@ -126,6 +158,11 @@ class RolloutConfig:
     prior_mean: Any = 1.0
     start_direction: Any = (-1.0, 0.0, 0.0)
     v_approach: Any = 0.1
+    v_contact: Any = 0.04
+    slow_distance: Any = 0.03
+    touch_force: Any = 0.5
+    approach_box: Any = None
+    start_offset: Any = (0.0, 0.0, 0.0)
     start_jitter: Any = 0.0
     contact_threshold: Any = 1.0
     free_margin: Any = 0.02
@@ -138,30 +175,56 @@ class RolloutConfig:
     max_penetration: Any = 0.005
     force_bound: Any = 20.0
     stall_fraction: Any = 0.05
+    n_desired: Any = (0.0, -1.0, 0.1)
     duration: float | None = dataclasses.field(default=None, metadata=dict(static=True))
     explore_time: float = dataclasses.field(default=4.0, metadata=dict(static=True))
     stall_window: float = dataclasses.field(default=1.0, metadata=dict(static=True))
+    impact_window: float = dataclasses.field(default=0.2, metadata=dict(static=True))
     capacity: int | None = dataclasses.field(default=None, metadata=dict(static=True))
     kernel: str = dataclasses.field(default="imq", metadata=dict(static=True))
     max_substeps: int = dataclasses.field(default=4, metadata=dict(static=True))
     acquisition: str = dataclasses.field(default="variance", metadata=dict(static=True))
-    n_desired: tuple = dataclasses.field(default=(0.0, -1.0, 0.1), metadata=dict(static=True))
     height_c: float = dataclasses.field(default=100.0, metadata=dict(static=True))
+    normal_source: str = dataclasses.field(default="gp", metadata=dict(static=True))
 
     def __post_init__(self):
         if self.acquisition not in ("variance", "normal"):
             raise ValueError(
                 f'acquisition must be "variance" or "normal", got {self.acquisition!r}'
             )
+        if self.normal_source not in ("gp", "sensed"):
+            raise ValueError(f'normal_source must be "gp" or "sensed", got {self.normal_source!r}')
         validate_config(self)
 
     def resolved(self, scene: Any) -> RolloutConfig:
-        """This config with a concrete ``duration`` for ``scene``: unchanged if ``duration`` is
-        set, else :func:`approach_time` (the longest over a stacked batch) + ``explore_time``."""
-        if self.duration is not None:
+        """This config with a concrete ``approach_box`` (None: the scene's object bounds,
+        broadcast over a stacked batch) and ``duration`` for ``scene``: ``duration`` unchanged
+        if set, else :func:`approach_time` (the longest over a stacked batch) +
+        ``explore_time``. Returns ``self`` when nothing is to be filled in."""
+        out = {}
+        box = self.approach_box
+        if box is None:
+            batch = np.shape(self.alpha)
+            box = np.broadcast_to(np.asarray(scene.shape.bounds(0.0), np.float64), (*batch, 2, 3))
+            out["approach_box"] = box.copy()
+        if self.duration is None:
+            t = approach_time(
+                scene,
+                self.start_direction,
+                self.v_approach,
+                start_offset=self.start_offset,
+                v_contact=self.v_contact,
+                slow_distance=self.slow_distance,
+                box=box,
+            )
+            out["duration"] = float(t + self.explore_time)
+        if not out:
             return self
-        t = approach_time(scene, self.start_direction, self.v_approach)
-        return dataclasses.replace(self, duration=float(t + self.explore_time))
+        # no re-check: the fields were checked when this config was made or stacked (a member
+        # poisoned behind the checks must still reach the jitted guards, tests/test_rollout_batch)
+        leaves = [out.get(n, getattr(self, n)) for n in _LEAVES]
+        statics = [out.get(n, getattr(self, n)) for n in _STATICS]
+        return _unflatten(tuple(statics), leaves)
 
     def statics(self) -> tuple:
         """The static fields (equal for all members of a batch)."""
@@ -191,6 +254,8 @@ class RolloutConfig:
             v = getattr(self, f.name)
             if f.name == "controller":
                 out[f.name] = ControllerParams(*(asarray(x, dtype) for x in v))
+            elif v is None:  # approach_box before resolved(): stays None
+                out[f.name] = None
             else:
                 out[f.name] = asarray(v, np.int32 if f.name == "kick_tick" else dtype)
         return dataclasses.replace(self, **out)
@@ -242,7 +307,7 @@ def stack_configs(configs: list[RolloutConfig]) -> RolloutConfig:
 
     Raises:
         ValueError: if the static fields (duration, capacity, kernel, max_substeps,
-            acquisition, n_desired, height_c) differ.
+            acquisition, height_c, ...; :meth:`RolloutConfig.statics`) differ.
     """
     if not configs:
         raise ValueError("stack_configs: no configurations")
@@ -269,6 +334,16 @@ def arm_config(
     ``acquisition="normal"``) strategy restricted above ``z_limit`` by the height potential of
     eq. 32, c = 100.
 
+    Two settings differ from the probe's defaults. The approach reaches the predicted surface at
+    ``v_contact`` = 6 mm/s: the arm's effective mass at the tip is 1.7-8.9 kg depending on the
+    direction (eigenvalues at the home pose above the bowl), so the impulse at 6 mm/s is up to
+    ~0.05 N s and the 10 ms-filtered first-contact peak stays below 2 f_max (at the probe's
+    0.05 m/s it was ~10 f_max, at 0.01 m/s up to 2 f_max). And the controller's tasks use the
+    sensed contact normal
+    (``normal_source="sensed"``; the paper uses the GPIS normal, which with l = 0.2 m cannot
+    resolve the upright bowl's 6 mm lip, so the ball slid over it and lost contact half of the
+    time: measured 47 % contact with the GPIS normal, 100 % with the sensed one, 8 s).
+
     Args:
         scene: an ``"arm"`` scene.
         z_limit: exploration restricted above this height by eq. 32 (c = ``height_c``, 100);
@@ -287,9 +362,11 @@ def arm_config(
         controller=arm_controller_params(),
         start_direction=direction,
         v_approach=0.05,
+        v_contact=0.006,
         tip_stiffness=150.0,
         tip_damping=100.0,
         z_limit=float("-inf") if z_limit is None else float(z_limit),
+        normal_source="sensed",
     )
     base.update(kw)
     return dataclasses.replace(RolloutConfig(), **base)

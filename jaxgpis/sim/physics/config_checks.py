@@ -34,6 +34,11 @@ FIELD_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "prior_mean": _FINITE,
     "start_direction": _FINITE,
     "v_approach": _POS,
+    "v_contact": _POS,
+    "slow_distance": _NONNEG,
+    "touch_force": _POS,
+    "approach_box": _FINITE,
+    "start_offset": _FINITE,
     "start_jitter": _NONNEG,
     "contact_threshold": _POS,
     "free_margin": _NONNEG,
@@ -107,15 +112,24 @@ def validate_config(cfg: Any) -> None:
     """Raise ``ValueError`` if a numeric field of ``cfg`` is non-finite or out of range.
 
     Ranges: :data:`FIELD_RANGES`, :data:`CONTROLLER_RANGES` (``controller.<name>``); statics:
-    ``duration`` > 0 or None, ``explore_time`` > 0, ``stall_window`` > 0, ``capacity`` >= 1 or
-    None, ``max_substeps`` >= 1, ``height_c`` >= 0, ``n_desired`` finite and non-zero;
-    ``start_direction`` must be non-zero. Arrays (stacked batches) are checked elementwise.
+    ``duration`` > 0 or None, ``explore_time`` > 0, ``stall_window`` > 0, ``impact_window`` >
+    0, ``capacity`` >= 1 or None, ``max_substeps`` >= 1, ``height_c`` >= 0; ``n_desired``
+    finite and non-zero; ``start_direction`` non-zero; ``approach_box`` (2, 3) with lower <=
+    upper. Arrays (stacked batches) are checked elementwise.
     """
     for name, rng in FIELD_RANGES.items():
         _check(name, getattr(cfg, name), rng)
     d = _numeric(cfg.start_direction)
     if d is not None and d.shape[-1:] == (3,) and np.any(np.linalg.norm(d, axis=-1) == 0):
         raise ValueError("RolloutConfig.start_direction must be non-zero")
+    box = _numeric(cfg.approach_box) if cfg.approach_box is not None else None
+    if box is not None:
+        if box.shape[-2:] != (2, 3):
+            raise ValueError(
+                f"RolloutConfig.approach_box must be (2, 3) (lower, upper corner), got {box.shape}"
+            )
+        if np.any(box[..., 0, :] > box[..., 1, :]):
+            raise ValueError("RolloutConfig.approach_box: lower corner above the upper corner")
     ctl = cfg.controller
     if hasattr(ctl, "_fields"):
         for name, rng in CONTROLLER_RANGES.items():
@@ -125,13 +139,18 @@ def validate_config(cfg: Any) -> None:
         _check("duration", cfg.duration, _POS)
     _check("explore_time", cfg.explore_time, _POS)
     _check("stall_window", cfg.stall_window, _POS)
+    _check("impact_window", cfg.impact_window, _POS)
     _check("height_c", cfg.height_c, _NONNEG)
     if cfg.capacity is not None and not (int(cfg.capacity) == cfg.capacity and cfg.capacity >= 1):
         raise ValueError(f"RolloutConfig.capacity must be an integer >= 1, got {cfg.capacity}")
     if not (int(cfg.max_substeps) == cfg.max_substeps and cfg.max_substeps >= 1):
         raise ValueError(f"RolloutConfig.max_substeps must be >= 1, got {cfg.max_substeps}")
-    nd = np.asarray(cfg.n_desired, np.float64)
-    if nd.shape != (3,) or not np.all(np.isfinite(nd)) or not np.linalg.norm(nd) > 0:
+    nd = _numeric(cfg.n_desired)
+    if nd is not None and (
+        nd.shape[-1:] != (3,)
+        or not np.all(np.isfinite(nd))
+        or not np.all(np.linalg.norm(nd, axis=-1) > 0)
+    ):
         raise ValueError(f"RolloutConfig.n_desired must be a finite non-zero 3-vector, got {nd}")
 
 
@@ -166,27 +185,59 @@ def _ray_distance(scene: Any, x0: np.ndarray, u: np.ndarray) -> float:
     return dist
 
 
-def approach_time(scene: Any, start_direction: Any, v_approach: Any) -> float:
-    """Simulated time [s] the approach needs to touch: ``1.25 d / v + 0.2`` with d the distance
-    from the tip's home position along ``start_direction`` to the object or table (the approach
-    accelerates, and the force must build up past the contact threshold); the longest over a
-    stacked batch. A ray that misses everything gets the time to the object's centre (the run
-    will report ``no_contact``).
+def _box_distance(x: np.ndarray, box: np.ndarray, r: float) -> np.ndarray:
+    """(k,) distance from tip centres x (k, 3) to the box (2, 3), minus the tip radius r."""
+    gap = np.maximum(np.maximum(box[0] - x, x - box[1]), 0.0)
+    return np.linalg.norm(gap, axis=-1) - r
+
+
+def approach_time(
+    scene: Any,
+    start_direction: Any,
+    v_approach: Any,
+    *,
+    start_offset: Any = (0.0, 0.0, 0.0),
+    v_contact: Any = None,
+    slow_distance: Any = 0.0,
+    box: Any = None,
+) -> float:
+    """Simulated time [s] the approach needs to touch: ``1.25 T + 0.2`` with T the time to travel
+    the distance d from the tip's start (home + ``start_offset``) along ``start_direction`` to
+    the object or table at the approach's speed profile (``v_approach``, slowing down linearly to
+    ``v_contact`` within ``slow_distance`` of ``box``, see
+    :func:`~jaxgpis.sim.physics.core.approach_speed`; ``v_contact`` None: no slow-down, T =
+    d / v_approach). The factor and the 0.2 s cover the acceleration and the build-up of the
+    force past the contact threshold. The longest over a stacked batch. A ray that misses
+    everything gets the time to the object's centre (the run will report ``no_contact``).
 
     Args:
         scene: a :class:`~jaxgpis.sim.physics.scene.Scene`.
         start_direction: (3,) or (B, 3).
-        v_approach: () or (B,) [m/s].
+        start_offset: (3,) or (B, 3) offset of the start from the home tip position [m].
+        v_approach, v_contact, slow_distance: () or (B,) [m/s, m/s, m].
+        box: (2, 3) or (B, 2, 3) predicted object box (default: ``scene.shape.bounds()``).
     """
     dirs = np.atleast_2d(np.asarray(start_direction, np.float64))
-    v = np.broadcast_to(np.asarray(v_approach, np.float64), dirs.shape[:1])
-    x0 = _tip_start(scene)
+    B = dirs.shape[:1]
+    v = np.broadcast_to(np.asarray(v_approach, np.float64), B)
+    vc = v if v_contact is None else np.broadcast_to(np.asarray(v_contact, np.float64), B)
+    ds = np.broadcast_to(np.asarray(slow_distance, np.float64), B)
     lo, hi = scene.shape.bounds(0.0)
+    boxes = np.asarray(scene.shape.bounds(0.0) if box is None else box, np.float64)
+    boxes = np.broadcast_to(boxes, (*B, 2, 3))
+    offs = np.broadcast_to(np.asarray(start_offset, np.float64), (*B, 3))
+    home = _tip_start(scene)
     times = []
-    for u, vi in zip(dirs, v, strict=True):
+    for u, vi, vci, di, bi, off in zip(dirs, v, vc, ds, boxes, offs, strict=True):
+        x0 = home + off
         u = u / np.linalg.norm(u)
         d = _ray_distance(scene, x0, u)
         if not math.isfinite(d):
             d = float(np.linalg.norm(x0 - 0.5 * (lo + hi)))
-        times.append(1.25 * d / vi + 0.2)
+        s = np.linspace(0.0, d, 2001)
+        b = _box_distance(x0 + s[:, None] * u, bi, scene.tip_radius)
+        frac = np.clip(b / max(di, 1e-12), 0.0, 1.0)
+        inv = 1.0 / (vci + (vi - vci) * frac)
+        T = float(np.sum(0.5 * (inv[1:] + inv[:-1]) * np.diff(s)))
+        times.append(1.25 * T + 0.2)
     return float(max(times))

@@ -25,12 +25,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgpis import gpis
-from jaxgpis.acquisition import height_limit, normal_finding, penalized, variance
+from jaxgpis.acquisition import height_limit, penalized, variance
 from jaxgpis.control import LimitForceState, sliding_ik, sliding_pd
 from jaxgpis.gpis import GPISParams, GPISState
 from jaxgpis.numerics import safe_unit, value_and_jacfwd
 from jaxgpis.sim.physics import arm
 from jaxgpis.sim.physics.config import RolloutConfig
+from jaxgpis.strategies.greedy import greedy_direction
 from jaxgpis.strategies.policies import greedy_reference, path_reference
 
 __all__ = [
@@ -38,6 +39,7 @@ __all__ = [
     "Robot",
     "Slow",
     "acquisition_of",
+    "approach_speed",
     "check_scene",
     "filter_force",
     "gp_params",
@@ -60,6 +62,8 @@ class Robot:
         n_joints: n.
         q_min, q_max: (n,) joint ranges (the arm's joint-limit task).
         kin: :class:`~jaxgpis.sim.physics.arm.ArmKinematics` (arm only; None for the probe).
+        tip_radius: radius of the tip sphere [m] (the approach's distance to the predicted
+            surface is measured from the sphere, not its centre).
     """
 
     name: str
@@ -67,6 +71,7 @@ class Robot:
     q_min: np.ndarray
     q_max: np.ndarray
     kin: arm.ArmKinematics | None = None
+    tip_radius: float = 0.0
 
     def pos(self, q: jax.Array) -> jax.Array:
         """(3,) tip centre for joint positions q (n,)."""
@@ -100,7 +105,12 @@ def robot_of(scene: Any) -> Robot:
         raise ValueError(f"unknown robot {scene.robot!r}")
     kin = arm.arm_kinematics(scene) if scene.robot == "arm" else None
     return Robot(
-        scene.robot, int(scene.n_joints), np.asarray(scene.q_min), np.asarray(scene.q_max), kin
+        scene.robot,
+        int(scene.n_joints),
+        np.asarray(scene.q_min),
+        np.asarray(scene.q_max),
+        kin,
+        float(scene.tip_radius),
     )
 
 
@@ -132,14 +142,17 @@ class PathPlan(NamedTuple):
 
 
 def acquisition_of(cfg: RolloutConfig):
-    """The strategy's acquisition ``a(state, x)``: variance or normal finding, penalised below
-    ``z_limit`` by eq. 32 (eq. 31)."""
+    """The strategy's acquisition ``a(state, x)``: variance (eq. 9) or normal finding (eq. 30,
+    the same as :func:`jaxgpis.acquisition.normal_finding` of ``cfg.n_desired``), penalised
+    below ``z_limit`` by eq. 32 (eq. 31)."""
     if cfg.acquisition == "variance":
         base = variance
     else:
-        # normal_finding validates its (static) n_d with jnp ops, which a jit trace would stage
-        with jax.ensure_compile_time_eval():
-            base = normal_finding(cfg.n_desired)
+        # eq. 30 with n_d a leaf of the config (acquisition.normal_finding takes a host vector)
+        def base(state: GPISState, x: jax.Array) -> jax.Array:
+            n_d = safe_unit(jnp.asarray(cfg.n_desired, x.dtype))
+            return jnp.dot(n_d, gpis.normal(state, x))
+
     return penalized(base, height_limit(cfg.z_limit, cfg.height_c))
 
 
@@ -151,14 +164,17 @@ def gp_params(cfg: RolloutConfig) -> GPISParams:
 def slow_init(
     cfg: RolloutConfig, key: jax.Array, capacity: int, dtype: Any
 ) -> tuple[Slow, jax.Array]:
-    """(initial 5 Hz state, (3,) start offset of the tip) from the run's key. The caller sets
+    """(initial 5 Hz state, (3,) start offset of the tip: ``start_offset`` plus the jitter drawn
+    from the run's key). The caller sets
     ``origin`` to the tip centre at the start (after the offset)."""
     k1, k2 = jax.random.split(key)
     gp = gpis.init(gp_params(cfg).cast(dtype), capacity, 3, dtype)
     # first tangent direction (seeded), projected at the first contact; 1e-3 stays above the
     # "vanishing" threshold of greedy_direction in float32 (eps^0.75 = 6e-6) as in float64
     fallback = jax.random.normal(k2, (3,), dtype)
-    offset = cfg.start_jitter * jax.random.normal(k1, (3,), dtype)
+    offset = jnp.asarray(cfg.start_offset, dtype) + cfg.start_jitter * jax.random.normal(
+        k1, (3,), dtype
+    )
     z = jnp.zeros(3, dtype)
     return Slow(gp, jnp.asarray(False), z, fallback * 1e-3, z, z, jnp.zeros((), jnp.int32)), offset
 
@@ -208,8 +224,10 @@ def slow_tick(
     The step is the greedy one (eq. 28) by
     :func:`jaxgpis.strategies.policies.greedy_reference`: where the projected gradient vanishes
     (the symmetric first contact) the previous direction, else a tangent of the estimated
-    surface. With a :class:`PathPlan` that is active and has waypoints left, the step follows
-    the path instead (:func:`path_step`, length ``alpha``).
+    surface. With ``normal_source="sensed"`` and in contact, the gradient is projected onto the
+    measured tangent plane (the contact normal) instead. With a :class:`PathPlan` that is
+    active and has waypoints left, the step follows the path instead (:func:`path_step`, length
+    ``alpha``).
 
     Args:
         tip: (3,) tip centre; force: (3,) contact force on the tip; cnormal: (3,) unit contact
@@ -238,7 +256,15 @@ def slow_tick(
     # greedy step at the estimated surface point below the tip
     n = normal_estimate(s, cfg, tip)
     xq = tip - tip_radius * n
-    d = cfg.alpha * greedy_reference(gp, xq, slow.direction, acquisition_of(cfg), cfg.alpha)
+    if cfg.normal_source == "sensed":  # in contact: the measured contact point
+        xq = jnp.where(in_contact, p_contact, xq)
+    acq = acquisition_of(cfg)
+    d = cfg.alpha * greedy_reference(gp, xq, slow.direction, acq, cfg.alpha)
+    if cfg.normal_source == "sensed":
+        # eq. 28 in the measured tangent plane: where the GPIS normal is far off the contact
+        # normal (a thin lip), its tangent step would point into or out of the surface
+        d_s = greedy_direction(gp, xq, acq, cfg.alpha, fallback=slow.direction, normal=cnormal)
+        d = jnp.where(in_contact & (jnp.linalg.norm(d_s) > 0), d_s, d)
     index = slow.wp_index
     if plan is not None:
         u, index, following = path_step(gp, xq, plan, slow.wp_index, cfg.alpha)
@@ -247,26 +273,65 @@ def slow_tick(
     return s._replace(direction=d, query=xq, wp_index=index), in_contact
 
 
+def approach_speed(cfg: RolloutConfig, x: jax.Array, tip_radius: float = 0.0) -> jax.Array:
+    """() approach speed at tip centre x (3,): ``v_approach`` farther than ``slow_distance``
+    from the predicted surface, falling linearly to ``v_contact`` at it.
+
+    The predicted surface of the first approach is the boundary of ``cfg.approach_box`` (the
+    robot's prior box of the object): before its first contact the paper's GPIS (prior mean 1,
+    free-space data only) has mean exactly 1 everywhere, so it predicts no surface yet. The
+    distance is the Euclidean one from the tip sphere to the box (<= the distance to the object
+    inside it, so the slow-down always comes in time; inside the box it is 0: ``v_contact``).
+    The impact's impulse is the tip's effective mass times the speed at contact (probe ~0.6 kg,
+    the arm ~4 kg along z at its home pose), which the 10 ms force filter spreads into a peak of
+    about impulse / 10 ms: ``v_contact`` sets the first-contact peak.
+    """
+    box = jnp.asarray(cfg.approach_box, x.dtype)
+    gap = jnp.maximum(jnp.maximum(box[0] - x, x - box[1]), 0.0)
+    dist = jnp.sqrt(jnp.sum(gap * gap)) - tip_radius
+    ramp = jnp.clip(dist / jnp.maximum(cfg.slow_distance, 1e-9), 0.0, 1.0)
+    return cfg.v_contact + (cfg.v_approach - cfg.v_contact) * ramp
+
+
 def ik_refs(
-    slow: Slow, cfg: RolloutConfig, q: jax.Array, robot: Robot | None = None
+    slow: Slow,
+    cfg: RolloutConfig,
+    q: jax.Array,
+    robot: Robot | None = None,
+    force: jax.Array | None = None,
+    n_sensed: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """100 Hz IK references (q* (n,), qdot* (n,), normal (3,)) of the sliding controller at
     joint positions q (n,) (probe when ``robot`` is None or the probe; the arm adds its
     joint-limit and tool-down tasks, :func:`jaxgpis.sim.physics.arm.arm_ik`; eq. 11-19).
 
     Before the first contact the normal task moves the tip along ``start_direction`` at
-    ``v_approach`` and the tangential position reference pulls it back onto the straight line
-    from ``slow.origin`` (without it, velocity tracking errors of the arm's joints would bend
-    the approach by several degrees); from the first contact on the step is the strategy's.
+    :func:`approach_speed` (slowing down near the predicted surface) and the tangential position
+    reference pulls it back onto the straight line from ``slow.origin`` (without it, velocity
+    tracking errors of the arm's joints would bend the approach by several degrees). The
+    approach is a guarded move: while the filtered tip force ``force`` (3,) (None: zeros)
+    exceeds ``touch_force`` the tip holds its tangential position and presses at the
+    controller's ``v_n`` (the limit force caps the push at ``f_max``) until the 5 Hz tick
+    records the contact; from then on the step is the strategy's.
+
+    The tasks' normal is the GPIS normal (:func:`normal_estimate`), or with
+    ``cfg.normal_source == "sensed"`` the last measured contact normal ``n_sensed`` (3,) (zeros:
+    none yet) once the GPIS has a contact.
     """
     p = cfg.controller
-    p = p._replace(v_n=jnp.where(slow.contacted, p.v_n, cfg.v_approach))
     x = q[:3] if robot is None else robot.pos(q)
+    pressed = False if force is None else jnp.linalg.norm(force) > cfg.touch_force
+    r = 0.0 if robot is None else robot.tip_radius
+    approaching = ~slow.contacted & ~pressed
+    p = p._replace(v_n=jnp.where(approaching, approach_speed(cfg, x, r), p.v_n))
     u = safe_unit(jnp.asarray(cfg.start_direction, q.dtype))
     off = x - slow.origin
     back = -(off - jnp.dot(off, u) * u)  # back onto the approach line
-    d = jnp.where(slow.contacted, slow.direction, back)
+    d = jnp.where(slow.contacted, slow.direction, jnp.where(pressed, 0.0, back))
     normal_fn = lambda x: normal_estimate(slow, cfg, x)
+    if cfg.normal_source == "sensed" and n_sensed is not None:
+        use = slow.contacted & (jnp.linalg.norm(n_sensed) > 0.5)
+        normal_fn = lambda x: jnp.where(use, n_sensed, normal_estimate(slow, cfg, x))
     if robot is not None and robot.kin is not None:
         lim = (jnp.asarray(robot.q_min, q.dtype), jnp.asarray(robot.q_max, q.dtype))
         return arm.arm_ik(

@@ -34,6 +34,7 @@ controller is :func:`jaxgpis.sim.physics.c_loop.rollout_c`.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -54,15 +55,17 @@ from jaxgpis.sim.physics.core import (
     slow_init,
     slow_tick,
 )
-from jaxgpis.sim.physics.planning import PlanDriver, inactive_plan
 from jaxgpis.sim.physics.result import (
     DIVERGED,
     DIVERGED_FORCE,
     DIVERGED_PENETRATION,
     OK,
+    ContactStats,
     RolloutResult,
     add_metrics,
     final_status,
+    stats_init,
+    stats_update,
 )
 from jaxgpis.sim.physics.scene import DEEP_CHAIN_COMPILER_OPTIONS
 from jaxgpis.sim.physics.sensing import tip_contact_mjx
@@ -77,55 +80,21 @@ __all__ = [
     "ContactStats",
     "IKCarry",
     "IKRecord",
+    "Loop",
     "PhysicsCarry",
     "SlowCarry",
     "SlowRecord",
     "batch_rollout",
     "bounds_reason",
+    "build_loop",
     "compiler_options",
     "finish",
+    "prepare",
     "rollout",
     "rollout_fn",
     "stats_init",
     "stats_update",
 ]
-
-
-class ContactStats(NamedTuple):
-    """Contact statistics over the physics steps of a run (all () arrays)."""
-
-    touched: jax.Array  # bool: the force has exceeded the threshold at least once
-    t_first: jax.Array  # time of the first touch [s] (inf before it)
-    n_after: jax.Array  # physics steps since (and including) the first touch
-    n_contact: jax.Array  # physics steps in contact
-    f_sum: jax.Array  # sum of the force norm over the steps in contact [N]
-    f_peak: jax.Array  # largest force norm since the first touch [N]
-    pen: jax.Array  # deepest penetration [m]
-
-
-def stats_init(dtype: Any) -> ContactStats:
-    """Statistics before the first physics step."""
-    z = jnp.zeros((), dtype)
-    return ContactStats(jnp.asarray(False), jnp.asarray(jnp.inf, dtype), z, z, z, z, z)
-
-
-def stats_update(
-    s: ContactStats, fn: jax.Array, pen: jax.Array, thr: jax.Array, time: jax.Array
-) -> ContactStats:
-    """Per physics step: contact statistics for the force norm ``fn``, penetration ``pen``,
-    contact threshold ``thr`` and simulation time ``time`` (all ())."""
-    inc = fn > thr
-    touched = s.touched | inc
-    a = touched.astype(fn.dtype)
-    return ContactStats(
-        touched,
-        jnp.where(inc & ~s.touched, time, s.t_first),
-        s.n_after + a,
-        s.n_contact + inc.astype(fn.dtype),
-        s.f_sum + jnp.where(inc, fn, 0.0),
-        jnp.maximum(s.f_peak, a * fn),
-        jnp.maximum(s.pen, pen),
-    )
 
 
 class PhysicsCarry(NamedTuple):
@@ -135,6 +104,7 @@ class PhysicsCarry(NamedTuple):
     limit_force: LimitForceState  # eq. 23's integrator
     force: jax.Array  # (3,) filtered tip force
     stats: ContactStats
+    normal: jax.Array  # (3,) last sensed contact normal (zeros before the first contact)
 
 
 class IKCarry(NamedTuple):
@@ -174,16 +144,23 @@ class SlowRecord(NamedTuple):
     target: jax.Array  # (3,) query + step (eq. 28)
 
 
-class _Loop(NamedTuple):
-    """The closures of one run's loop (built inside a jitted function)."""
+class Loop(NamedTuple):
+    """The closures of one run's loop (built inside a jitted function, :func:`build_loop`)."""
 
     init: Any  # (d0, key) -> SlowCarry
     step: Any  # (SlowCarry, j, plan) -> (SlowCarry, (SlowRecord, IKRecord))
 
 
-def _loop(m: mjx.Model, cfg: RolloutConfig, scene: Scene, capacity: int) -> _Loop:
+def build_loop(m: mjx.Model, cfg: RolloutConfig, scene: Scene, capacity: int) -> Loop:
+    """The loop of one run: ``init(d0, key) -> SlowCarry`` and ``step(carry, j, plan) ->
+    (carry, (SlowRecord, IKRecord records))``, one 5 Hz tick (``plan``: None for greedy, or a
+    :class:`~jaxgpis.sim.physics.core.PathPlan`). Call inside a jitted function with ``cfg``
+    of array leaves (``RolloutConfig.as_arrays``)."""
     from mujoco import mjx
 
+    if cfg.approach_box is None:  # not resolved (a raw rollout_fn call): the scene's default
+        box = jnp.asarray(scene.shape.bounds(0.0), cfg.alpha.dtype)
+        cfg = dataclasses.replace(cfg, approach_box=box)
     qa, da = np.asarray(scene.qpos_adr), np.asarray(scene.dof_adr)
     act = np.asarray(scene.actuator_ids)
     h = float(scene.mj_model.opt.timestep)
@@ -198,7 +175,8 @@ def _loop(m: mjx.Model, cfg: RolloutConfig, scene: Scene, capacity: int) -> _Loo
         offset = jnp.where(ok0, offset, 0.0)
         d = d0.replace(qpos=d0.qpos.at[qa].add(robot.task_to_joint(d0.qpos[qa], offset)))
         slow = slow._replace(origin=robot.pos(d.qpos[qa]))
-        c0 = PhysicsCarry(d, limit_force_init(dtype), jnp.zeros(3, dtype), stats_init(dtype))
+        z3 = jnp.zeros(3, dtype)
+        c0 = PhysicsCarry(d, limit_force_init(dtype), z3, stats_init(dtype), z3)
         reason = jnp.where(ok0, OK, DIVERGED).astype(jnp.int32)
         return SlowCarry(c0, jnp.zeros((), dtype), slow, ~ok0, reason)
 
@@ -206,17 +184,20 @@ def _loop(m: mjx.Model, cfg: RolloutConfig, scene: Scene, capacity: int) -> _Loo
         d = c.data
         u, lf = pd(d.qpos[qa], d.qvel[da], qs, qds, n, c.limit_force, c.force, cfg, h, robot)
         d = mjx.step(m, d.replace(ctrl=d.ctrl.at[act].set(u)))
-        raw, _, pen = tip_contact_mjx(scene, m, d)
+        raw, cn, pen = tip_contact_mjx(scene, m, d)
         force = filter_force(c.force, raw, cfg, h)
-        st = stats_update(c.stats, jnp.linalg.norm(force), pen, thr, d.time)
-        return PhysicsCarry(d, lf, force, st)
+        st = stats_update(c.stats, jnp.linalg.norm(force), pen, thr, d.time, cfg.impact_window)
+        normal = jnp.where(jnp.linalg.norm(cn) > 0.5, cn, c.normal)
+        return PhysicsCarry(d, lf, force, st, normal)
 
     def ik_tick(carry: IKCarry, k: jax.Array, slow: Slow) -> tuple[IKCarry, IKRecord]:
         d = carry.physics.data
         kick = jnp.where(k == cfg.kick_tick, 1.0, 0.0) * cfg.kick_velocity
         d = d.replace(qvel=d.qvel.at[da].add(robot.task_to_joint(d.qpos[qa], kick)))
         x0 = robot.pos(d.qpos[qa])
-        qs, qds, n = ik_refs(slow, cfg, d.qpos[qa], robot)
+        qs, qds, n = ik_refs(
+            slow, cfg, d.qpos[qa], robot, carry.physics.force, carry.physics.normal
+        )
         c = carry.physics._replace(data=d)
         c = jax.lax.fori_loop(0, IK_EVERY, lambda _, c: physics(c, qs, qds, n), c)
         q1 = c.data.qpos[qa]
@@ -255,7 +236,7 @@ def _loop(m: mjx.Model, cfg: RolloutConfig, scene: Scene, capacity: int) -> _Loo
         )
         return SlowCarry(*kept, bad, reason), (out, rec)
 
-    return _Loop(init, step)
+    return Loop(init, step)
 
 
 def bounds_reason(c: PhysicsCarry, cfg: RolloutConfig) -> jax.Array:
@@ -283,25 +264,11 @@ def _run_one(
     capacity: int,
 ) -> RolloutResult:
     cfg = cfg.as_arrays(d0.qpos.dtype)
-    loop = _loop(m, cfg, scene, capacity)
+    loop = build_loop(m, cfg, scene, capacity)
     carry0 = loop.init(d0, key)
     step = lambda c, j: loop.step(c, j, None)
     last, (outs, recs) = jax.lax.scan(step, carry0, jnp.arange(n_slow))
     return finish(last, outs, recs, cfg, float(scene.mj_model.opt.timestep))
-
-
-def _init_one(m, d0, cfg, key, *, scene: Scene, capacity: int) -> SlowCarry:
-    cfg = cfg.as_arrays(d0.qpos.dtype)
-    return _loop(m, cfg, scene, capacity).init(d0, key)
-
-
-def _segment(
-    m, carry: SlowCarry, cfg, plan: PathPlan, j0, *, scene: Scene, capacity: int, n_ticks: int
-):
-    cfg = cfg.as_arrays(carry.travel.dtype)
-    loop = _loop(m, cfg, scene, capacity)
-    js = j0 + jnp.arange(n_ticks)
-    return jax.lax.scan(lambda c, j: loop.step(c, j, plan), carry, js)
 
 
 def finish(
@@ -333,6 +300,7 @@ def finish(
         sensed=outs.sensed,
         contact_fraction=st.n_contact / jnp.maximum(st.n_after, 1),
         peak_force=st.f_peak,
+        impact_force=st.f_impact,
         mean_force=st.f_sum / jnp.maximum(st.n_contact, 1),
         max_penetration=st.pen,
         first_contact_time=st.t_first,
@@ -364,24 +332,35 @@ def compiler_options(scene: Scene, batched: bool = False) -> dict[str, Any] | No
 
 
 @functools.lru_cache(maxsize=32)
-def _compiled(scene: Scene, n_slow: int, capacity: int, batched: bool) -> Any:
+def _compiled(
+    scene: Scene, n_slow: int, capacity: int, batched: bool, chunk: int | None = None
+) -> Any:
     f = functools.partial(_run_one, scene=scene, n_slow=n_slow, capacity=capacity)
     if batched:
         f = jax.vmap(f, in_axes=(None, None, 0, 0))
+    if batched and chunk:
+        f = _chunked(f, chunk)
     return jax.jit(f, compiler_options=compiler_options(scene, batched))
 
 
-@functools.lru_cache(maxsize=32)
-def _compiled_segment(scene: Scene, capacity: int, n_ticks: int) -> tuple[Any, Any]:
-    init = functools.partial(_init_one, scene=scene, capacity=capacity)
-    seg = functools.partial(_segment, scene=scene, capacity=capacity, n_ticks=n_ticks)
-    opts = compiler_options(scene)
-    return jax.jit(init, compiler_options=opts), jax.jit(seg, compiler_options=opts)
+def _chunked(g: Any, chunk: int) -> Any:
+    """``g`` (vmapped over cfg and keys) applied to chunks of ``chunk`` runs one after another
+    (``lax.map``); the batch size must be a multiple of ``chunk``."""
+
+    def f(m, d0, cfg, keys):
+        B = keys.shape[0]
+        split = lambda a: a.reshape(B // chunk, chunk, *a.shape[1:])
+        out = jax.lax.map(lambda ck: g(m, d0, *ck), (jax.tree.map(split, cfg), split(keys)))
+        return jax.tree.map(lambda a: a.reshape(B, *a.shape[2:]), out)
+
+    return f
 
 
-def _prepare(
+def prepare(
     scene: Scene, config: RolloutConfig, ticks_multiple: int = 1
 ) -> tuple[mjx.Data, int, int, Any, RolloutConfig]:
+    """(d0, 5 Hz ticks rounded up to a multiple of ``ticks_multiple``, GPIS capacity, float
+    dtype, ``config`` resolved for ``scene``) of a run; checks the scene."""
     check_scene(scene)
     config = config.resolved(scene)
     h = float(scene.mj_model.opt.timestep)
@@ -392,43 +371,14 @@ def _prepare(
     return d0, n_slow, cap, dtype, config
 
 
-def rollout_fn(scene: Scene, config: RolloutConfig, batched: bool = False) -> tuple[Any, mjx.Data]:
-    """(jitted f, args builder): ``f(scene.mjx_model, d0, cfg, key)`` for timing/compilation.
-    ``config`` must have a concrete ``duration`` (see ``RolloutConfig.resolved``) or is resolved
+def rollout_fn(
+    scene: Scene, config: RolloutConfig, batched: bool = False, chunk: int | None = None
+) -> tuple[Any, mjx.Data]:
+    """(jitted f, d0): ``f(scene.mjx_model, d0, cfg, key)`` for timing/compilation (``chunk``:
+    see :func:`batch_rollout`; the batch must then be a multiple of it). ``config`` is resolved
     for ``scene`` here; ``f`` checks nothing (a poisoned config runs, and is flagged)."""
-    d0, n_slow, cap, _, _ = _prepare(scene, config)
-    return _compiled(scene, n_slow, cap, batched), d0
-
-
-def _policy_rollout(
-    scene: Scene,
-    config: RolloutConfig,
-    key: jax.Array,
-    policy: Any,
-    segment_ticks: int,
-    max_waypoints: int,
-    bounds_margin: float,
-) -> tuple[RolloutResult, PlanDriver]:
-    d0, n_slow, cap, dtype, config = _prepare(scene, config, segment_ticks)
-    cfg = config.as_arrays(dtype)
-    init, seg = _compiled_segment(scene, cap, segment_ticks)
-    m = scene.mjx_model
-    carry = init(m, d0, cfg, key)
-    driver = PlanDriver(policy, scene.shape.bounds(bounds_margin), max_waypoints, dtype)
-    plan = inactive_plan(max_waypoints, dtype)
-    outs, recs = [], []
-    for s in range(n_slow // segment_ticks):
-        carry, (out, rec) = seg(m, carry, cfg, plan, jnp.asarray(s * segment_ticks, jnp.int32))
-        outs.append(out), recs.append(rec)
-        if bool(carry.diverged):
-            continue
-        new = driver.update(carry.slow, carry.travel)
-        if new is not None:
-            plan = new
-            carry = carry._replace(slow=carry.slow._replace(wp_index=jnp.zeros((), jnp.int32)))
-    cat = lambda xs: jax.tree.map(lambda *a: jnp.concatenate(a), *xs)
-    h = float(scene.mj_model.opt.timestep)
-    return finish(carry, cat(outs), cat(recs), cfg, h), driver
+    d0, n_slow, cap, _, _ = prepare(scene, config)
+    return _compiled(scene, n_slow, cap, batched, chunk), d0
 
 
 def rollout(
@@ -464,11 +414,13 @@ def rollout(
         :class:`RolloutResult` (numpy-convertible arrays).
     """
     if policy is not None:
-        res, _ = _policy_rollout(
+        from jaxgpis.sim.physics.segments import policy_rollout
+
+        res, _ = policy_rollout(
             scene, config, key, policy, segment_ticks, max_waypoints, bounds_margin
         )
     else:
-        d0, n_slow, cap, dtype, config = _prepare(scene, config)
+        d0, n_slow, cap, dtype, config = prepare(scene, config)
         cfg = config.as_arrays(dtype)
         res = _compiled(scene, n_slow, cap, False)(scene.mjx_model, d0, cfg, key)
     return add_metrics(scene, config, res, **metric_kw) if metrics else res
@@ -479,16 +431,33 @@ def batch_rollout(
     configs: RolloutConfig,
     keys: jax.Array,
     *,
+    chunk: int | None = None,
     metrics: bool = False,
     **metric_kw: Any,
 ) -> RolloutResult:
     """Many runs at once (``vmap``); ``configs`` from
-    :func:`~jaxgpis.sim.physics.config.stack_configs`, ``keys`` (B,)."""
-    d0, n_slow, cap, dtype, configs = _prepare(scene, configs)
+    :func:`~jaxgpis.sim.physics.config.stack_configs`, ``keys`` (B,).
+
+    ``chunk``: run the batch as ``vmap``-ed chunks of this many runs one after another inside
+    the same compiled program (``lax.map``); a batch that is not a multiple is padded with
+    copies of its first member (dropped from the result). Same results as one ``vmap`` (each
+    run is independent); see benchmarks/results/batch_scaling.json for when it is faster.
+    """
+    d0, n_slow, cap, dtype, configs = prepare(scene, configs)
     cfg = jax.tree.map(
         lambda a: jnp.asarray(a, jnp.int32 if a.dtype.kind == "i" else dtype), configs
     )
-    res = _compiled(scene, n_slow, cap, True)(scene.mjx_model, d0, cfg, keys)
+    B = keys.shape[0]
+    if chunk is not None and not (int(chunk) == chunk and chunk >= 1):
+        raise ValueError(f"batch_rollout: chunk must be a positive integer, got {chunk}")
+    chunk = None if chunk is None or chunk >= B else int(chunk)
+    pad = (-B) % chunk if chunk else 0
+    if pad:
+        fill = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], pad, axis=0)])
+        cfg, keys = jax.tree.map(fill, cfg), fill(keys)
+    res = _compiled(scene, n_slow, cap, True, chunk)(scene.mjx_model, d0, cfg, keys)
+    if pad:
+        res = jax.tree.map(lambda a: a[:B], res)
     if not metrics:
         return res
     runs = [add_metrics(scene, configs, res.take(i), **metric_kw) for i in range(len(keys))]

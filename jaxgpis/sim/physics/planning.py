@@ -15,15 +15,24 @@ count), followed at every 5 Hz tick by :func:`~jaxgpis.sim.physics.core.path_ste
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgpis.sim.physics.core import PathPlan
+from jaxgpis.sim.physics.config import RolloutConfig
+from jaxgpis.sim.physics.core import PathPlan, Slow
 from jaxgpis.strategies.policies import Observation, Plan, PlanKind
 
-__all__ = ["PlanDriver", "inactive_plan", "path_plan"]
+__all__ = [
+    "Between",
+    "PlanDriver",
+    "SegmentState",
+    "inactive_plan",
+    "path_plan",
+    "policy_between",
+]
 
 
 def inactive_plan(max_waypoints: int, dtype: Any) -> PathPlan:
@@ -59,6 +68,11 @@ class PlanDriver:
         dtype: float dtype of the run.
         seed: passed to ``policy.init``.
         stall_distance: a segment that moved the tip less than this [m] counts as stalled.
+        min_contacts: the policy is first asked once the GPIS holds this many contact points
+            (until then the greedy step): with one contact the surface estimate, and so a
+            planning mesh and its tangent planes, is arbitrary (measured: a global path
+            planned on one contact pointed 20 degrees into the box face and the probe stood
+            still for the whole segment).
     """
 
     def __init__(
@@ -69,6 +83,7 @@ class PlanDriver:
         dtype: Any,
         seed: int = 0,
         stall_distance: float = 1e-3,
+        min_contacts: int = 3,
     ):
         self.policy = policy
         self.bounds = np.asarray(bounds, np.float64)
@@ -76,6 +91,7 @@ class PlanDriver:
         self.dtype = dtype
         self.pstate = policy.init(seed)
         self.stall_distance = float(stall_distance)
+        self.min_contacts = int(min_contacts)
         self.plan: Plan | None = None
         self.travel_at_plan = 0.0
         self.travel_last = 0.0
@@ -92,6 +108,10 @@ class PlanDriver:
         self.travel_last = travel
         if not bool(slow.contacted):
             return None  # still approaching: nothing to plan on
+        if self.plan is None:
+            n = int(slow.gp.n)
+            if int(np.sum(np.asarray(slow.gp.y[:n]) == 0)) < self.min_contacts:
+                return None  # too few contacts for a surface estimate yet: greedy
         plan = self.plan
         due = plan is None or stalled
         if plan is not None:
@@ -128,3 +148,42 @@ class PlanDriver:
         )
         self.count = int(pp.count)
         return pp
+
+
+class SegmentState(NamedTuple):
+    """What the host-side function sees after a segment (of either loop).
+
+    Attributes:
+        index: the segment just run (0, 1, ...).
+        slow: the run's :class:`~jaxgpis.sim.physics.core.Slow` (GPIS in ``slow.gp``).
+        travel: tip travel since the first contact [m].
+        time: simulated time [s].
+        cfg: the config (array leaves) the segment ran with.
+        plan: the :class:`~jaxgpis.sim.physics.core.PathPlan` it followed.
+    """
+
+    index: int
+    slow: Slow
+    travel: float
+    time: float
+    cfg: RolloutConfig
+    plan: PathPlan
+
+
+#: ``between(state: SegmentState) -> None`` (go on unchanged) or ``(slow, cfg, plan, stop)``
+#: (the next segment's GP/bookkeeping state, config leaves and plan; ``stop``: end the run).
+Between = Callable[[SegmentState], Any]
+
+
+def policy_between(driver: PlanDriver) -> Between:
+    """The :data:`Between` of a host-side policy: re-plan when
+    :meth:`~jaxgpis.sim.physics.planning.PlanDriver.update` says so (then the new plan starts at
+    its first waypoint)."""
+
+    def between(st: SegmentState):
+        new = driver.update(st.slow, st.travel)
+        if new is None:
+            return None
+        return st.slow._replace(wp_index=jnp.zeros((), jnp.int32)), st.cfg, new, False
+
+    return between

@@ -1,4 +1,5 @@
-"""The outcome of a physics exploration run: :class:`RolloutResult`, its status codes, and
+"""The outcome of a physics exploration run: :class:`RolloutResult`, its status codes, the
+per-step contact statistics of the MJX loop (:class:`ContactStats`, :func:`stats_update`) and
 :func:`add_metrics` (uncertainty, eq. 8, and Hausdorff distance at checkpoints; host-side).
 
 Both loops (:mod:`~jaxgpis.sim.physics.mjx_loop`, :mod:`~jaxgpis.sim.physics.c_loop`) return it.
@@ -28,9 +29,12 @@ __all__ = [
     "OK",
     "STALLED",
     "STATUS_NAMES",
+    "ContactStats",
     "RolloutResult",
     "add_metrics",
     "final_status",
+    "stats_init",
+    "stats_update",
 ]
 
 #: Status codes. ``diverged`` (the state became non-finite), ``diverged_penetration`` (the tip
@@ -81,6 +85,53 @@ def final_status(
     return xp.where(reason != OK, reason, status).astype(xp.int32)
 
 
+class ContactStats(NamedTuple):
+    """Contact statistics over the physics steps of a run (all () arrays)."""
+
+    touched: jax.Array  # bool: the force has exceeded the threshold at least once
+    t_first: jax.Array  # time of the first touch [s] (inf before it)
+    n_after: jax.Array  # physics steps since (and including) the first touch
+    n_contact: jax.Array  # physics steps in contact
+    f_sum: jax.Array  # sum of the force norm over the steps in contact [N]
+    f_peak: jax.Array  # largest force norm since the first touch [N]
+    pen: jax.Array  # deepest penetration [m]
+    f_impact: jax.Array  # largest force norm within the impact window after the first touch
+
+
+def stats_init(dtype: Any) -> ContactStats:
+    """Statistics before the first physics step."""
+    z = jnp.zeros((), dtype)
+    return ContactStats(jnp.asarray(False), jnp.asarray(jnp.inf, dtype), z, z, z, z, z, z)
+
+
+def stats_update(
+    s: ContactStats,
+    fn: jax.Array,
+    pen: jax.Array,
+    thr: jax.Array,
+    time: jax.Array,
+    impact_window: float = float("inf"),
+) -> ContactStats:
+    """Per physics step: contact statistics for the force norm ``fn``, penetration ``pen``,
+    contact threshold ``thr`` and simulation time ``time`` (all ()); ``f_impact`` is the peak
+    over the ``impact_window`` seconds from the first touch on."""
+    inc = fn > thr
+    touched = s.touched | inc
+    a = touched.astype(fn.dtype)
+    t_first = jnp.where(inc & ~s.touched, time, s.t_first)
+    in_window = touched & (time <= t_first + impact_window)
+    return ContactStats(
+        touched,
+        t_first,
+        s.n_after + a,
+        s.n_contact + inc.astype(fn.dtype),
+        s.f_sum + jnp.where(inc, fn, 0.0),
+        jnp.maximum(s.f_peak, a * fn),
+        jnp.maximum(s.pen, pen),
+        jnp.maximum(s.f_impact, jnp.where(in_window, fn, 0.0)),
+    )
+
+
 class RolloutResult(NamedTuple):
     """Outcome of one run (leading batch axis on every field for :func:`batch_rollout`).
 
@@ -100,6 +151,8 @@ class RolloutResult(NamedTuple):
         contact_fraction: () fraction of physics steps in contact after the first touch.
         peak_force: () largest (filtered) tip force norm after the first touch [N], impacts
             included.
+        impact_force: () peak (filtered) tip force norm during the first ``impact_window``
+            seconds after the first touch [N]: the first impact.
         mean_force: () mean tip force norm over the physics steps in contact [N].
         max_penetration: () deepest tip penetration [m].
         first_contact_time: () time of the first touch [s] (inf if none).
@@ -122,6 +175,7 @@ class RolloutResult(NamedTuple):
     sensed: jax.Array | np.ndarray
     contact_fraction: jax.Array | np.ndarray | float
     peak_force: jax.Array | np.ndarray | float
+    impact_force: jax.Array | np.ndarray | float
     mean_force: jax.Array | np.ndarray | float
     max_penetration: jax.Array | np.ndarray | float
     first_contact_time: jax.Array | np.ndarray | float
@@ -151,6 +205,7 @@ def add_metrics(
     resolution: int = 32,
     samples: int = 2000,
     margin: float = 0.05,
+    ticks: Any = None,
 ) -> RolloutResult:
     """Fill ``uncertainty``/``hausdorff`` at ``n_checkpoints`` ticks after the first contact by
     fitting a GPIS to the data prefix recorded by then (host-side; one unbatched run).
@@ -164,6 +219,8 @@ def add_metrics(
         samples: points sampled on the true surface (and on the mesh) for the Hausdorff
             distance.
         margin: bounds margin of the mesh grid around ``scene.shape`` [m].
+        ticks: explicit 5 Hz ticks to evaluate at instead of ``n_checkpoints`` (e.g. where the
+            travel first reaches given lengths; ticks before the first contact are skipped).
 
     Returns:
         ``res`` with ``uncertainty`` (eq. 8, the surface average of the variance) and
@@ -178,7 +235,10 @@ def add_metrics(
     H = np.full(n.shape, np.nan)
     first = np.flatnonzero(np.asarray(res.sensed))
     if int(res.status) in (OK, STALLED) and len(first):
-        ticks = np.unique(np.linspace(first[0], len(n) - 1, n_checkpoints).round().astype(int))
+        if ticks is None:
+            ticks = np.linspace(first[0], len(n) - 1, n_checkpoints).round().astype(int)
+        ticks = np.unique(np.asarray(ticks, int))
+        ticks = ticks[(ticks >= first[0]) & (ticks < len(n))]
         gp_p = res.gp.params
         params = gpis.GPISParams(
             float(gp_p.length_scale), float(gp_p.noise), float(gp_p.prior_mean), gp_p.kernel

@@ -149,6 +149,7 @@ def make_scene(
     shaft_collision: bool = False,
     arm_base: Any = None,
     arm_home_height: float = 0.15,
+    arm_home_offset: Any = (0.0, 0.0),
     arm_stick: float = 0.1,
     torus_segments: int = 24,
     bowl_rings: int = 5,
@@ -173,6 +174,8 @@ def make_scene(
         shaft_collision: let the probe's rod collide too (its contacts are not in the tip force).
         arm_base: (3,) arm base position; default 0.55 m in -x of the object centre, on the table.
         arm_home_height: home clearance of the ball's lowest point above the object top [m].
+        arm_home_offset: (2,) horizontal offset of the arm's home tip position from the object
+            centre [m] (e.g. above a bowl's rim, for an approach straight down onto it).
         arm_stick: flange-to-ball-centre distance [m].
         torus_segments: capsules in a Torus.
         bowl_rings: rings of boxes along a Bowl's meridian (5: 93 pieces, 6: 129 for the
@@ -264,7 +267,12 @@ def make_scene(
     xml, m = build(home)
     tip_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tip")
     if robot == "arm":
-        target = np.array([center[0], center[1], hi_b[2] + arm_home_height + tip_radius])
+        off = np.asarray(arm_home_offset, np.float64)
+        if off.shape != (2,) or not np.all(np.isfinite(off)):
+            raise ValueError(f"arm_home_offset must be a finite (2,) vector, got {off}")
+        target = np.array(
+            [center[0] + off[0], center[1] + off[1], hi_b[2] + arm_home_height + tip_radius]
+        )
         home = arm_home_ik(m, tip_site, target, home)
         xml, m = build(home)
 

@@ -1,0 +1,246 @@
+"""Normal finding in steps (paper sec. VII-B.2): greedy sliding with the normal-finding acquisition
+(eq. 30) for a desired normal n_d1 until a(x) converges, then for n_d2, ... in one physics run.
+
+The paper's PR2 looks for ``n_d1 = (0, -1, 0.1)`` on the salad bowl, and after convergence for
+``n_d2 = (0, 1, 0.1)``; "the required travel length was approximately the shortest path (obtained
+with a tape measure)". :func:`find_normals` runs the MJX loop in segments
+(:func:`~jaxgpis.sim.physics.segments.run_segments`, or the C MuJoCo loop) and after each
+segment evaluates ``a(x) = <n_d, n_F(x)>`` under the current GPIS at the point the strategy works at
+(``slow.query``, the estimated surface point below the tip); when it exceeds ``threshold`` the step
+is done and the next desired normal takes over (``n_desired`` is a leaf of the config: the same
+compiled program). :func:`surface_geodesic` measures the shortest path on the true surface
+between two points (a k-nearest-neighbour graph of dense surface samples whose edges stay on the
+surface, Dijkstra), the tape measure of the comparison.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgpis import gpis
+from jaxgpis.numerics import safe_unit
+from jaxgpis.sim.physics.config import RolloutConfig
+from jaxgpis.sim.physics.result import RolloutResult
+from jaxgpis.sim.physics.segments import SegmentState, run_segments
+
+if TYPE_CHECKING:  # pragma: no cover
+    from jaxgpis.sim.physics.scene import Scene
+
+__all__ = ["NormalStep", "NormalSteps", "find_normals", "surface_geodesic"]
+
+
+class NormalStep(NamedTuple):
+    """One desired normal of :func:`find_normals`.
+
+    Attributes:
+        n_desired: (3,) unit desired normal.
+        found: a(x) exceeded the threshold within the run.
+        t: time of the check at which it did [s] (NaN if not found).
+        travel: tip travel during this step [m] (from the previous step's end, or from the
+            first contact for the first step).
+        start, point: (3,) the estimated surface point (``slow.query``) where the step began
+            (the first contact point for the first step) and where it ended.
+        a: a(point) under the GPIS at that check (eq. 30).
+        true_cos: <n_d, true outward normal of the shape at the point's surface projection>.
+    """
+
+    n_desired: np.ndarray
+    found: bool
+    t: float
+    travel: float
+    start: np.ndarray
+    point: np.ndarray
+    a: float
+    true_cos: float
+
+
+class NormalSteps(NamedTuple):
+    """Result of :func:`find_normals`: the run and one :class:`NormalStep` per desired normal."""
+
+    result: RolloutResult
+    steps: list[NormalStep]
+
+
+@jax.jit
+def _acq(gp: Any, x: jax.Array, n_d: jax.Array) -> jax.Array:
+    return jnp.dot(safe_unit(n_d), gpis.normal(gp, x))
+
+
+def find_normals(
+    scene: Scene,
+    config: RolloutConfig,
+    key: jax.Array,
+    normals: Any = ((0.0, -1.0, 0.1), (0.0, 1.0, 0.1)),
+    *,
+    threshold: float = 0.95,
+    segment_ticks: int = 2,
+    loop: str = "mjx",
+) -> NormalSteps:
+    """Normal finding for each desired normal in turn, in one MJX run (see module docstring).
+
+    Args:
+        scene: a probe or arm scene.
+        config: a :class:`~jaxgpis.sim.physics.config.RolloutConfig` with
+            ``acquisition="normal"``; its duration (default: approach + ``explore_time``) is the
+            budget for all steps; the run stops when the last normal is found.
+        key: the run's key.
+        normals: (k, 3) desired normals, in order (default: the paper's n_d1, n_d2).
+        threshold: a step is done when a(x) > threshold at a check (the paper: a -> 1).
+        segment_ticks: 5 Hz ticks between checks.
+        loop: ``"mjx"`` (:func:`~jaxgpis.sim.physics.segments.run_segments`) or ``"c"``
+            (:func:`~jaxgpis.sim.physics.c_loop.rollout_c` with ``between``).
+
+    Raises:
+        ValueError: if ``config.acquisition`` is not ``"normal"`` or a normal is not a finite
+            non-zero 3-vector.
+    """
+    if loop not in ("mjx", "c"):
+        raise ValueError(f'loop must be "mjx" or "c", got {loop!r}')
+    if config.acquisition != "normal":
+        raise ValueError('find_normals needs a config with acquisition="normal"')
+    nds = np.asarray(normals, np.float64).reshape(-1, 3)
+    norms = np.linalg.norm(nds, axis=1)
+    if not (np.all(np.isfinite(nds)) and np.all(norms > 0)):
+        raise ValueError(f"find_normals: normals must be finite non-zero 3-vectors, got {nds}")
+    nds = nds / norms[:, None]
+    config = dataclasses.replace(config, n_desired=tuple(nds[0]))
+    steps: list[dict] = []
+    cur = dict(k=0, travel0=None, start=None)
+
+    def between(st: SegmentState):
+        slow, travel = st.slow, float(st.travel)
+        if not bool(slow.contacted):
+            return None
+        x = slow.query
+        if cur["start"] is None:  # the first contact point
+            n = int(slow.gp.n)
+            X, y = np.asarray(slow.gp.X[:n]), np.asarray(slow.gp.y[:n])
+            cur["start"] = X[np.flatnonzero(y == 0)[0]] if np.any(y == 0) else np.asarray(x)
+            cur["travel0"] = 0.0
+        k = cur["k"]
+        a = float(_acq(slow.gp, x, jnp.asarray(nds[k], x.dtype)))
+        if a <= threshold:
+            return None
+        steps.append(
+            dict(
+                t=float(st.time),
+                travel=travel - cur["travel0"],
+                start=cur["start"],
+                point=np.asarray(x),
+                a=a,
+            )
+        )
+        cur.update(k=k + 1, travel0=travel, start=np.asarray(x))
+        if k + 1 == len(nds):
+            return slow, st.cfg, st.plan, True
+        cfg = dataclasses.replace(st.cfg, n_desired=jnp.asarray(nds[k + 1], x.dtype))
+        return slow, cfg, st.plan, False
+
+    if loop == "mjx":
+        res = run_segments(scene, config, key, between, segment_ticks=segment_ticks)
+    else:
+        from jaxgpis.sim.physics.c_loop import rollout_c
+
+        res = rollout_c(scene, config, key, between=between, segment_ticks=segment_ticks)
+    out = []
+    shape = scene.shape
+    for k, n_d in enumerate(nds):
+        if k < len(steps):
+            s = steps[k]
+            p = s["point"]
+            n_true = np.asarray(shape.normal(jnp.asarray(p)), np.float64)
+            out.append(
+                NormalStep(
+                    n_d, True, s["t"], s["travel"], s["start"], p, s["a"], float(n_true @ n_d)
+                )
+            )
+        else:
+            nan3 = np.full(3, np.nan)
+            start = cur["start"] if k == len(steps) and cur["start"] is not None else nan3
+            out.append(NormalStep(n_d, False, np.nan, np.nan, start, nan3, np.nan, np.nan))
+    return NormalSteps(res, out)
+
+
+def surface_geodesic(
+    shape: Any,
+    a: Any,
+    b: Any,
+    *,
+    n_samples: int = 40000,
+    k: int = 10,
+    z_min: float = -np.inf,
+    seed: int = 0,
+) -> float:
+    """Length of the shortest path on the true surface of ``shape`` from ``a`` to ``b`` (3,).
+
+    ``n_samples`` surface samples (``shape.sample_surface``) plus the two points projected onto
+    the surface form a graph: each point is joined to its ``k`` nearest neighbours by a straight
+    edge if the edge's midpoint lies within an eighth of the edge length of the surface (so
+    edges do not cut through a thin wall or across a gap); Dijkstra gives the shortest graph
+    path, which overestimates the geodesic by ~4 % at these densities (zig-zag); pulling it
+    taut on the surface (inner vertices moved towards the surface projection of their
+    neighbours' midpoints) removes most of that (measured on a sphere's quarter great circle:
+    +4.5 % from the graph, +0.02 % after; over a box edge +3 % remain, the projection cannot
+    put a vertex on the edge). The surface includes every face of the shape: a bowl's outside
+    bottom (on the table) too, so pass ``z_min`` for the part a robot can reach.
+
+    Args:
+        shape: a ``jaxgpis.shapes`` shape.
+        a, b: (3,) points on or near the surface.
+        n_samples, k, seed: graph density, neighbours per node, sampling seed.
+        z_min: use only surface points above this height (e.g. a height restriction, or the
+            table).
+
+    Returns:
+        The path length [m]; inf if no path exists in the graph.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(shape.sample_surface(n_samples, seed), np.float64)
+    ends = np.stack([np.asarray(a, np.float64), np.asarray(b, np.float64)])
+    sdf = np.asarray(shape.sdf_batch(jnp.asarray(ends)), np.float64)
+    nrm = np.asarray(shape.normal_batch(jnp.asarray(ends)), np.float64)
+    ends = ends - sdf[:, None] * nrm  # onto the surface
+    pts = pts[pts[:, 2] >= z_min]
+    P = np.concatenate([ends, pts])
+    k = min(k, len(P) - 1)
+    dist, idx = cKDTree(P).query(P, k=k + 1)
+    i = np.repeat(np.arange(len(P)), k)
+    j, w = idx[:, 1:].ravel(), dist[:, 1:].ravel()
+    mid = 0.5 * (P[i] + P[j])
+    off = np.abs(np.asarray(shape.sdf_batch(jnp.asarray(mid)), np.float64))
+    keep = off <= w / 8 + 1e-6
+    g = coo_matrix((w[keep], (i[keep], j[keep])), shape=(len(P), len(P))).tocsr()
+    d, pred = dijkstra(g, directed=False, indices=0, return_predecessors=True)
+    if not np.isfinite(d[1]):
+        return float("inf")
+    path = [1]
+    while path[-1] != 0:
+        path.append(int(pred[path[-1]]))
+    return min(float(d[1]), _pull_string(shape, P[path[::-1]]))
+
+
+def _pull_string(shape: Any, pts: np.ndarray, iters: int = 300) -> float:
+    """Length of a surface path after shortening it: each inner vertex moves halfway to the
+    surface projection of its neighbours' midpoint (ends fixed), which removes the graph path's
+    zig-zag. inf if a segment of the result leaves the surface (midpoint off it by more than an
+    eighth of its length): then the caller keeps the graph length."""
+    pts = np.array(pts, np.float64)
+    if len(pts) < 3:
+        return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+    for _ in range(iters):
+        mid = 0.5 * (pts[:-2] + pts[2:])
+        f = np.asarray(shape.sdf_batch(jnp.asarray(mid)), np.float64)
+        nrm = np.asarray(shape.normal_batch(jnp.asarray(mid)), np.float64)
+        pts[1:-1] = 0.5 * pts[1:-1] + 0.5 * (mid - f[:, None] * nrm)
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    mid = 0.5 * (pts[1:] + pts[:-1])
+    off = np.abs(np.asarray(shape.sdf_batch(jnp.asarray(mid)), np.float64))
+    return float(seg.sum()) if np.all(off <= seg / 8 + 1e-6) else float("inf")

@@ -1,0 +1,60 @@
+"""Normal finding in steps in the physics loops (jaxgpis.sim.physics.normal_steps): the paper's
+two-step experiment (sec. VII-B.2: n_d1, then n_d2 once a(x) has converged) and the shortest path
+on the true surface it is compared with.
+
+Fast variant (default suite): the probe on the session's 0.2 m box (tests/conftest.py) in the C
+MuJoCo loop, n_d1 = +x (the face it first touches) then n_d2 = +y (the next face round the
+edge). The arm on the upright bowl with the paper's normals is the slow test in
+tests/test_arm_bowl.py.
+"""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from jaxgpis.shapes import Box, Sphere
+from jaxgpis.sim.physics.normal_steps import find_normals, surface_geodesic
+
+
+def test_surface_geodesic_against_closed_forms():
+    s = Sphere(radius=0.15)
+    a, b = np.array([0.15, 0.0, 0.0]), np.array([0.0, 0.15, 0.0])  # a quarter great circle
+    g = surface_geodesic(s, a, b, n_samples=20000)
+    np.testing.assert_allclose(g, 0.15 * np.pi / 2, rtol=0.01)  # measured +0.02 %
+    # on a box: from the middle of the +x face to the middle of the +y face, over the edge
+    box = Box(size=(0.2, 0.2, 0.2))
+    g = surface_geodesic(box, (0.1, 0.0, 0.0), (0.0, 0.1, 0.0), n_samples=20000)
+    np.testing.assert_allclose(g, 0.2, rtol=0.05)  # measured +3 % (the edge)
+    # no samples left above z_min: the straight chord through the sphere is not a surface path
+    assert surface_geodesic(s, a, b, n_samples=5000, z_min=0.2) == np.inf
+
+
+def test_bad_arguments(scene, cfg):
+    with pytest.raises(ValueError, match="acquisition"):
+        find_normals(scene, cfg, jax.random.key(0))
+    c = dataclasses.replace(cfg, acquisition="normal")
+    with pytest.raises(ValueError, match="normals"):
+        find_normals(scene, c, jax.random.key(0), normals=[(0.0, 0.0, 0.0)])
+    with pytest.raises(ValueError, match="loop"):
+        find_normals(scene, c, jax.random.key(0), loop="gpu")
+
+
+def test_two_steps_on_the_box_in_the_c_loop(scene, cfg):
+    c = dataclasses.replace(cfg, acquisition="normal", duration=5.0)
+    out = find_normals(
+        scene, c, jax.random.key(0), normals=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)), loop="c"
+    )
+    s1, s2 = out.steps
+    assert s1.found and s2.found, out.steps
+    assert s1.a > 0.95 and s2.a > 0.95
+    assert s1.t < s2.t < 5.0 and len(out.result.t) < 25  # stopped once both were found
+    # the model was right: the true normal there is the desired one (within ~25 degrees)
+    assert s1.true_cos > 0.9 and s2.true_cos > 0.9
+    # step 2 slid from the +x face to its +y edge: travel against the shortest path on the true
+    # surface between the same points. Measured 0.224 m against 0.100 m (2.2x): greedy ascent of
+    # a(x) under a GPIS with 3 cm of data is no straight line on a 20 cm box (the upright bowl,
+    # the paper's case, is within 1.5x: tests/test_arm_bowl.py, benchmarks/arm_bowl.py)
+    g = surface_geodesic(scene.shape, s2.start, s2.point)
+    assert 0.05 < g and s2.travel <= 2.5 * g, (s2.travel, g)
