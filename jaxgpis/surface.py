@@ -4,7 +4,9 @@ Extraction is coarse to fine: the mean is evaluated on a coarse grid first, and 
 inside coarse cells where the mean changes sign or comes close to zero (plus a one-cell margin);
 all other fine samples take the sign of their coarse cell. Marching cubes (scikit-image) runs on
 the fine grid, the normals are the GP's own (eq. 5, outwards), and the variance is evaluated only
-at the vertices, as one triangular solve with many right-hand sides per chunk.
+at the vertices, as one triangular solve with many right-hand sides per block
+(:mod:`jaxgpis.gpis.blocks`). For planning, :func:`extract_mesh` can evaluate in float32
+(``dtype``) and interpolate the cross-covariances from landmarks (``variance_tol``): see there.
 """
 
 from __future__ import annotations
@@ -20,15 +22,13 @@ from skimage import measure
 from jaxgpis.gpis import (
     GPISError,
     GPISState,
+    blocks,
     kappa_matrix,
-    predict,
     prior_rows,
-    resize,
     valid_mask,
     weights,
 )
 from jaxgpis.kernels import pairwise_sqdist
-from jaxgpis.numerics import chunked_map
 from jaxgpis.priors import prior_mean
 
 # Query points per compiled evaluation. Measured for the mean on a 128^3 grid at n = 1000
@@ -98,11 +98,6 @@ def _normal_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
     return g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), jnp.finfo(g.dtype).tiny)
 
 
-@jax.jit
-def _variance_chunk(state: GPISState, X: jax.Array) -> jax.Array:
-    return predict(state, X)[1]
-
-
 _weights_jit = jax.jit(weights)  # eager, Lt.T would be materialised before the solve
 
 
@@ -113,11 +108,7 @@ def compact(state: GPISState, multiple: int = 128) -> GPISState:
     so for a mesh it pays to drop the headroom once (one ``O(cap^2)`` copy) before evaluating
     thousands of points. Returns ``state`` itself when the saving would be small.
     """
-    n = int(state.n)
-    cap = max(int(np.ceil(max(n, 1) / multiple) * multiple), 1)
-    if cap >= 0.9 * state.capacity:
-        return state
-    return resize(state, cap)
+    return blocks.shrink(state, multiple)
 
 
 def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.ndarray:
@@ -129,15 +120,33 @@ def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.n
     if len(pts) == 0:
         return np.zeros((0,), state.dtype)
     b = _weights_jit(state) if b is None else b
-    return chunked_map(lambda P: _mean_chunk(state, b, P), pts, chunk)
+    return blocks.block_map(lambda P: _mean_chunk(state, b, P), pts, chunk)
 
 
-def evaluate_variance(state: GPISState, points, chunk: int = 2048) -> np.ndarray:
-    """Variance at many points: one multi-right-hand-side solve per chunk. ``(m, d) -> (m,)``."""
+def evaluate_variance(
+    state: GPISState, points, chunk: int | None = 2048, *, dtype=None, tol: float | None = None
+) -> np.ndarray:
+    """Variance at many points: one multi-right-hand-side solve per chunk. ``(m, d) -> (m,)``.
+
+    Args:
+        state: the GPIS (compact it first, see :func:`compact`: the cost is ``O(cap^2)`` per
+            point).
+        points: ``(m, d)`` query points.
+        chunk: points per solve (None: chosen by capacity).
+        dtype: evaluation dtype (None: the state's). ``np.float32`` halves the cost where the
+            values only rank (measured error about 1e-5 at n = 2000); the result is returned in
+            the state's dtype.
+        tol: None for the exact variance; a positive number interpolates the cross-covariances
+            from landmarks among the points (:func:`jaxgpis.gpis.blocks.variance_lowrank`,
+            error about ``tol * k(0)``), far cheaper for many points at large ``n``.
+    """
     pts = np.asarray(points, dtype=state.dtype)
     if len(pts) == 0:
         return np.zeros((0,), state.dtype)
-    return chunked_map(lambda P: _variance_chunk(state, P), pts, chunk)
+    if tol is not None:
+        return blocks.variance_lowrank(state, pts, tol)[0]
+    ev = state if dtype is None else blocks.cast(state, dtype)
+    return blocks.variance_exact(ev, pts.astype(ev.dtype), chunk).astype(state.dtype)
 
 
 def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.ndarray:
@@ -146,7 +155,7 @@ def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK, b=None) -> n
     if len(pts) == 0:
         return np.zeros((0, state.dim), state.dtype)
     b = _weights_jit(state) if b is None else b
-    return chunked_map(lambda P: _normal_chunk(state, b, P), pts, chunk)
+    return blocks.block_map(lambda P: _normal_chunk(state, b, P), pts, chunk)
 
 
 def _grid_axes(bounds: np.ndarray, res: int, dtype) -> list[np.ndarray]:
@@ -161,9 +170,13 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4, b=
     """The mean on a grid of ``resolution`` cells per axis, refined only near the zero level set.
 
     Starts on the lattice of every ``coarse``-th sample and halves the step until it reaches the
-    fine grid; at each level only cells whose corners change sign, or come within half their own
-    value range of zero (a local Lipschitz-style margin), are refined. Samples outside refined
-    cells keep the value of their parent lattice point, which has the right sign.
+    fine grid; at each coarser level only cells whose corners change sign, or come within half
+    their own value range of zero (a local Lipschitz-style margin), are refined; at the last
+    level the cells whose corners change sign, and then, until none is left, every fine cell
+    with a sign change that still has a corner not evaluated (closure: marching cubes reads
+    only exact values). Samples outside refined cells keep the value of their parent lattice
+    point, which has the right sign. On the box at n = 2000, resolution 64, this evaluates 35 %
+    fewer samples than margins at every level, with the same signs as the dense grid.
 
     Args:
         state: the GPIS.
@@ -188,37 +201,55 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4, b=
     b = _weights_jit(state) if b is None else b
     idx = np.nonzero(np.ones((m, m, m), bool))
     vals = evaluate_mean(state, _lattice_points(axes, step, idx), b=b).reshape(m, m, m)
+    exact = np.ones((m, m, m), bool)
     while step > 1:
-        corners = np.stack(
-            [
-                vals[i : m - 1 + i, j : m - 1 + j, k : m - 1 + k]
-                for i in (0, 1)
-                for j in (0, 1)
-                for k in (0, 1)
-            ],
-            0,
-        )
-        lo, hi = corners.min(0), corners.max(0)
-        slack = 0.5 * (hi - lo)
+        lo, hi = _cell_range(vals)
+        slack = 0.5 * (hi - lo) if step > 2 else 0.0
         active = (lo - slack <= 0.0) & (hi + slack >= 0.0)
         step //= 2
         m2 = 2 * (m - 1) + 1
         up = np.arange(m2) // 2
         fine = vals[np.ix_(up, up, up)]  # parent values (same sign outside active cells)
-        exact = np.zeros((m2, m2, m2), bool)
-        exact[::2, ::2, ::2] = True
+        done = np.zeros((m2, m2, m2), bool)
+        done[::2, ::2, ::2] = exact
         want = np.zeros((m2, m2, m2), bool)
         ci, cj, ck = np.nonzero(active)
         for oi in range(3):
             for oj in range(3):
                 for ok in range(3):
                     want[2 * ci + oi, 2 * cj + oj, 2 * ck + ok] = True
-        new = np.nonzero(want & ~exact)
+        new = np.nonzero(want & ~done)
         if len(new[0]):
             fine[new] = evaluate_mean(state, _lattice_points(axes, step, new), b=b)
-        # odd samples of inactive cells: take the value of a lattice corner of the same cell
-        vals, m = fine, m2
+            done[new] = True
+        vals, m, exact = fine, m2, done
+    # closure on the fine grid: every corner of a cell with a sign change is evaluated
+    while True:
+        lo, hi = _cell_range(vals)
+        crossing = (lo <= 0.0) & (hi > 0.0)
+        need = np.zeros_like(exact)
+        for i in (0, 1):
+            for j in (0, 1):
+                for k in (0, 1):
+                    need[i : m - 1 + i, j : m - 1 + j, k : m - 1 + k] |= crossing
+        new = np.nonzero(need & ~exact)
+        if not len(new[0]):
+            break
+        vals[new] = evaluate_mean(state, _lattice_points(axes, 1, new), b=b)
+        exact[new] = True
     return vals, axes
+
+
+def _cell_range(vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest corner value of every cell of a cubic lattice of samples."""
+    m = vals.shape[0]
+    lo = hi = vals[: m - 1, : m - 1, : m - 1]
+    for i in (0, 1):
+        for j in (0, 1):
+            for k in (0, 1):
+                c = vals[i : m - 1 + i, j : m - 1 + j, k : m - 1 + k]
+                lo, hi = np.minimum(lo, c), np.maximum(hi, c)
+    return lo, hi
 
 
 def _check_bounds(bounds) -> np.ndarray:
@@ -234,6 +265,9 @@ def extract_mesh(
     resolution: int = 64,
     with_variance: bool = True,
     coarse: int = 4,
+    *,
+    dtype=None,
+    variance_tol: float | None = None,
 ) -> SurfaceMesh:
     """Mesh of the estimated surface ``mu_F = 0`` inside ``bounds`` (marching cubes).
 
@@ -243,6 +277,15 @@ def extract_mesh(
         resolution: grid cells per axis.
         with_variance: evaluate the vertex variance (the expensive part: ``V n^2`` flops).
         coarse: coarse-grid step (see :func:`evaluate_grid`).
+        dtype: evaluation dtype of the mean, the normals and the variance (None: the state's).
+            ``np.float32`` for a float64 state halves the cost where the mesh only steers
+            (planning); the weights are computed in the state's dtype and the arrays are
+            returned in it.
+        variance_tol: None for the exact vertex variance; a positive number interpolates the
+            cross-covariances from landmarks among the vertices
+            (:func:`jaxgpis.gpis.blocks.variance_lowrank`; error about ``variance_tol * k(0)``,
+            e.g. ``2e-7`` gives about 1e-6 for the paper's kernel), which costs ``r`` solves
+            (a few hundred) instead of one per vertex.
 
     Returns:
         A :class:`SurfaceMesh`; empty (``mesh.is_empty``) when the mean has no zero crossing in
@@ -251,8 +294,9 @@ def extract_mesh(
     if state.dim != 3:
         raise GPISError(f"extract_mesh needs a 3-D GPIS, got dim={state.dim}")
     state = compact(state)
-    b = _weights_jit(state)
-    values, axes = evaluate_grid(state, bounds, resolution, coarse, b=b)
+    ev = state if dtype is None else blocks.cast(state, dtype)
+    b = _weights_jit(state).astype(ev.dtype)
+    values, axes = evaluate_grid(ev, bounds, resolution, coarse, b=b)
     if not (values.min() < 0.0 < values.max()):
         return _empty_mesh(state.dtype)
     spacing = tuple(float(a[1] - a[0]) for a in axes)
@@ -260,9 +304,35 @@ def extract_mesh(
     verts = (verts + np.array([a[0] for a in axes])).astype(state.dtype)
     # skimage orients faces by the gradient: with mu growing outwards they are CCW from outside
     faces = faces.astype(np.int64)
-    normals = evaluate_normals(state, verts, b=b)
-    var = evaluate_variance(state, verts) if with_variance else None
+    normals = evaluate_normals(ev, verts, b=b).astype(state.dtype)
+    var = None
+    if with_variance and variance_tol is not None:
+        var = blocks.variance_lowrank(ev, verts, variance_tol)[0].astype(state.dtype)
+    elif with_variance:
+        var = blocks.variance_exact(ev, verts.astype(ev.dtype)).astype(state.dtype)
     return SurfaceMesh(verts, faces, normals, var)
+
+
+#: evaluation settings of :func:`planning_mesh` (measured in ``benchmarks/planning.py``)
+PLAN_DTYPE = np.float32
+#: landmark interpolation of the vertex variance from this many observations on: below it the
+#: landmarks (about 600-900 for the paper's kernel on a 0.75 m object) save too little
+PLAN_LOWRANK_MIN_N = 3000
+PLAN_VARIANCE_TOL = 1e-6
+
+
+def planning_mesh(state: GPISState, bounds, resolution: int = 32) -> SurfaceMesh:
+    """The mesh a host-side planner steers by (global re-plans, re-targets, active probing).
+
+    :func:`extract_mesh` with the mean, normals and vertex variance evaluated in float32 (the
+    planner only ranks and integrates ``1/a``: measured variance error about 1e-5, 0.3 % of the
+    smallest vertex variance at n = 2000) and, from :data:`PLAN_LOWRANK_MIN_N` observations on,
+    the vertex variance interpolated from landmarks (``variance_tol`` :data:`PLAN_VARIANCE_TOL`).
+    Returns arrays in the state's dtype. Metrics use :func:`extract_mesh` and
+    :func:`uncertainty_measure` (exact) instead.
+    """
+    tol = PLAN_VARIANCE_TOL if int(state.n) >= PLAN_LOWRANK_MIN_N else None
+    return extract_mesh(state, bounds, resolution, dtype=PLAN_DTYPE, variance_tol=tol)
 
 
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -109,9 +109,12 @@ def sphere_mesh(sphere_state):
     return gp.extract_mesh(sphere_state, np.array([[-0.35] * 3, [0.35] * 3]), 20)
 
 
-def test_global_path_is_connected_optimal_and_ends_at_the_argmax(sphere_state, sphere_mesh):
+@pytest.mark.parametrize("midpoints", [False, True], ids=["vertex-weights", "simpson"])
+def test_global_path_is_connected_optimal_and_ends_at_the_argmax(
+    sphere_state, sphere_mesh, midpoints
+):
     x0 = np.array([0.0, 0.0, 0.2])
-    plan = S.global_path(sphere_state, x0, sphere_mesh)
+    plan = S.global_path(sphere_state, x0, sphere_mesh, midpoints=midpoints)
     V = sphere_mesh.vertices
     assert plan.start == int(np.argmin(np.linalg.norm(V - x0, axis=1)))
     assert plan.target == int(np.argmax(sphere_mesh.variance))
@@ -123,19 +126,25 @@ def test_global_path_is_connected_optimal_and_ends_at_the_argmax(sphere_state, s
     # the same weights, and the path's own weight sum
     E = S.mesh_edges(sphere_mesh.faces)
     a_v = sphere_mesh.variance.astype(float)
-    a_m = S.acquisition_values(sphere_state, 0.5 * (V[E[:, 0]] + V[E[:, 1]]), A.variance)
-    w = S.edge_weights(V.astype(float), E, a_v, a_m.astype(float))
+    if midpoints:
+        a_m = S.acquisition_values(sphere_state, 0.5 * (V[E[:, 0]] + V[E[:, 1]]), A.variance)
+        w = S.edge_weights(V.astype(float), E, a_v, a_m.astype(float))
+    else:
+        # independent: the integral of 1/a for a linear along the edge, by a 256-point midpoint rule
+        u = (np.arange(256) + 0.5) / 256
+        a_lin = a_v[E[:, 0], None] * (1 - u) + a_v[E[:, 1], None] * u
+        w = np.linalg.norm(V[E[:, 1]] - V[E[:, 0]], axis=1) * np.mean(1.0 / a_lin, axis=1)
     W = {(int(i), int(j)): wij for (i, j), wij in zip(E, w, strict=True)}
     own = sum(
         W[(min(a, b), max(a, b))]
         for a, b in zip(plan.vertices[:-1], plan.vertices[1:], strict=True)
     )
-    assert plan.cost == pytest.approx(own, rel=1e-9)
+    assert plan.cost == pytest.approx(own, rel=1e-9 if midpoints else 1e-4)
     from scipy.sparse import coo_matrix
 
     G = coo_matrix((w, (E[:, 0], E[:, 1])), shape=(len(V), len(V)))
     ref = shortest_path(G, method="BF", directed=False, indices=plan.start)[plan.target]
-    assert plan.cost == pytest.approx(ref, rel=1e-9)
+    assert plan.cost == pytest.approx(ref, rel=1e-9 if midpoints else 1e-4)
     # no larger than the straight chain of edges (greedy walk towards the target in space)
     chain, cur, seen = 0.0, plan.start, {plan.start}
     nbrs = {}
@@ -154,7 +163,7 @@ def test_global_path_is_connected_optimal_and_ends_at_the_argmax(sphere_state, s
         seen.add(nxt)
         cur = nxt
     if cur == plan.target:
-        assert plan.cost <= chain + 1e-12
+        assert plan.cost <= chain * (1 + (0 if midpoints else 1e-4)) + 1e-12
 
 
 def test_edge_weights_are_the_line_integral_of_inverse_acquisition():
@@ -163,6 +172,12 @@ def test_edge_weights_are_the_line_integral_of_inverse_acquisition():
     # a(s) linear from 1 to 3 along the edge: int_0^2 1/(1+s) ds = ln 3
     w = S.edge_weights(V, E, np.array([1.0, 3.0]), np.array([2.0]))
     assert w[0] == pytest.approx(np.log(3.0), rel=2e-2)  # Simpson's rule accuracy
+    # from the vertex values alone: exact for a linear a (and |e| / a for a constant one,
+    # through the series branch)
+    w = S.edge_weights(V, E, np.array([1.0, 3.0]))
+    assert w[0] == pytest.approx(np.log(3.0), rel=1e-12)
+    w = S.edge_weights(V, E, np.array([2.0, 2.0 * (1 + 1e-6)]))
+    assert w[0] == pytest.approx(2.0 * np.log1p(1e-6) / (2.0 * 1e-6), rel=1e-12)
 
 
 def test_global_path_on_empty_mesh_is_a_clear_error(sphere_state):

@@ -1,10 +1,16 @@
 """Global exploration: geodesics in uncertainty-warped space on the surface mesh (eq. 29).
 
 The mesh of ``mu_F = 0`` is a graph over its vertices and edges; each edge costs the line integral
-of ``1 / a`` along it (Simpson's rule with the acquisition at both ends and the midpoint), the
-target is the vertex of largest acquisition, and SciPy's Dijkstra finds the cheapest path from
-the vertex nearest the probe. The robot travels a fraction ``t*`` of it and re-plans (receding
-horizon): see :func:`truncate_path`.
+of ``1 / a`` along it, the target is the vertex of largest acquisition, and SciPy's Dijkstra
+finds the cheapest path from the vertex nearest the probe. The robot travels a fraction ``t*``
+of it and re-plans (receding horizon): see :func:`truncate_path`.
+
+The line integral takes ``a`` linear along each edge between its two vertex values (exact for
+that interpolant: ``|e| log(a_j / a_i) / (a_j - a_i)``), so a plan needs the acquisition at the
+vertices only. The paper's Simpson rule with a midpoint evaluation per edge (``midpoints=True``)
+costs three times as many evaluations (a mesh has about 3 edges per vertex) for the same plan:
+on the box at n = 2000 (planning mesh 32) the vertex-only path's Simpson cost is within 0.5 % of
+the Simpson optimum, with the same target (``benchmarks/planning.py``).
 """
 
 from __future__ import annotations
@@ -45,18 +51,23 @@ class GlobalPath(NamedTuple):
 
 def mesh_edges(faces: np.ndarray) -> np.ndarray:
     """Unique undirected edges ``(E, 2)`` (``i < j``) of a triangle mesh."""
-    f = np.asarray(faces)
+    f = np.asarray(faces, np.int64)
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     e = np.sort(e, axis=1)
-    return np.unique(e, axis=0)
+    if len(e) == 0:
+        return e.reshape(0, 2)
+    # one int64 key per edge: a 1-D unique is ~10x faster than np.unique(axis=0)
+    base = int(e.max()) + 1
+    key = np.unique(e[:, 0] * base + e[:, 1])
+    return np.stack([key // base, key % base], axis=1)
 
 
 def acquisition_values(
     state: GPISState, points: np.ndarray, acquisition: Acquisition, chunk: int = 1024
 ) -> np.ndarray:
-    """``a`` at many points (the variance uses one multi-RHS solve per chunk)."""
+    """``a`` at many points (the variance uses one multi-RHS solve per block)."""
     if acquisition is variance:
-        return surface.evaluate_variance(state, points)
+        return surface.evaluate_variance(surface.compact(state), points)
     fn = functools.partial(_batched(acquisition), state)
     pts = np.asarray(points, state.dtype)
     out = np.empty(len(pts), state.dtype)
@@ -76,12 +87,27 @@ def _batched(acquisition: Acquisition):
 
 
 def edge_weights(
-    vertices: np.ndarray, edges: np.ndarray, a_vertices: np.ndarray, a_midpoints: np.ndarray
+    vertices: np.ndarray,
+    edges: np.ndarray,
+    a_vertices: np.ndarray,
+    a_midpoints: np.ndarray | None = None,
 ) -> np.ndarray:
-    """``int_E 1/a ds`` by Simpson's rule; ``a`` is shifted to be positive (see global_path)."""
+    """``int_E 1/a ds`` per edge; ``a > 0`` (shifted to be positive, see :func:`global_path`).
+
+    With ``a_midpoints`` (``(E,)``): Simpson's rule. Without: the exact integral of ``1/a`` for
+    ``a`` linear between the two vertex values, ``|e| (log a_j - log a_i) / (a_j - a_i)``
+    (``|e| / a`` where they are equal).
+    """
     length = np.linalg.norm(vertices[edges[:, 1]] - vertices[edges[:, 0]], axis=1)
-    inv = 1.0 / a_vertices[edges[:, 0]] + 4.0 / a_midpoints + 1.0 / a_vertices[edges[:, 1]]
-    return length * inv / 6.0
+    a0, a1 = a_vertices[edges[:, 0]], a_vertices[edges[:, 1]]
+    if a_midpoints is not None:
+        return length * (1.0 / a0 + 4.0 / a_midpoints + 1.0 / a1) / 6.0
+    # log(a1/a0)/(a1-a0) = log1p(t)/t / a0 with t = a1/a0 - 1; the series for |t| small
+    t = a1 / a0 - 1.0
+    small = np.abs(t) < 1e-4
+    ts = np.where(small, 1.0, t)
+    ratio = np.where(small, 1.0 - t / 2.0 + t * t / 3.0, np.log1p(ts) / ts)
+    return length * ratio / a0
 
 
 def global_path(
@@ -90,17 +116,22 @@ def global_path(
     mesh: surface.SurfaceMesh,
     acquisition: Acquisition = variance,
     a_floor: float = 1e-3,
+    *,
+    midpoints: bool = False,
 ) -> GlobalPath:
     """Solve eq. 29 on the mesh: the cheapest path (weights ``1/a``) to ``argmax_V a``.
 
     Args:
-        state: the GPIS (for the acquisition at edge midpoints).
+        state: the GPIS (for the acquisition where the mesh does not carry it).
         x0: ``(3,)`` probe position; the path starts at the nearest vertex.
         mesh: the current surface mesh (``extract_mesh``).
         acquisition: ``a(state, x)``; the variance by default (its vertex values are reused from
             ``mesh.variance`` when present).
         a_floor: acquisitions that can be zero or negative (normal finding, penalties) are
             shifted so that the smallest value on the mesh becomes ``a_floor`` times the range.
+        midpoints: evaluate ``a`` at every edge midpoint too and integrate by Simpson's rule
+            (the paper's quadrature; three times the evaluations). By default the edge weights
+            come from the vertex values alone (:func:`edge_weights`).
 
     Returns:
         The :class:`GlobalPath`.
@@ -116,13 +147,16 @@ def global_path(
         a_v = np.asarray(mesh.variance, np.float64)
     else:
         a_v = acquisition_values(state, V, acquisition).astype(np.float64)
-    mid = 0.5 * (V[edges[:, 0]] + V[edges[:, 1]])
-    a_m = acquisition_values(state, mid, acquisition).astype(np.float64)
-    lo = min(a_v.min(), a_m.min())
-    span = max(a_v.max(), a_m.max()) - lo
-    floor = a_floor * max(span, 1e-12)
+    if midpoints:
+        mid = 0.5 * (V[edges[:, 0]] + V[edges[:, 1]])
+        a_m = acquisition_values(state, mid, acquisition).astype(np.float64)
+        lo, hi = min(a_v.min(), a_m.min()), max(a_v.max(), a_m.max())
+    else:
+        a_m, lo, hi = None, a_v.min(), a_v.max()
+    floor = a_floor * max(hi - lo, 1e-12)
     if lo <= floor:
-        a_v, a_m = a_v - lo + floor, a_m - lo + floor
+        a_v = a_v - lo + floor
+        a_m = None if a_m is None else a_m - lo + floor
     w = edge_weights(V, edges, a_v, a_m)
     nv = len(V)
     graph = coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(nv, nv)).tocsr()

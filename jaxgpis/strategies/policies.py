@@ -165,7 +165,7 @@ def path_reference(
 
 
 def _mesh(obs: Observation, resolution: int) -> surface.SurfaceMesh:
-    return surface.extract_mesh(obs.state, obs.bounds, resolution)
+    return surface.planning_mesh(obs.state, obs.bounds, resolution)
 
 
 @dataclasses.dataclass(frozen=True)
