@@ -305,6 +305,7 @@ def variance_lowrank(
     spacing: float | None = None,
     max_rank: int = 2048,
     block: int = 2048,
+    fallback: bool = True,
 ) -> tuple[np.ndarray, LowRankInfo]:
     """Posterior variance at many points with the cross-covariances interpolated from landmarks.
 
@@ -321,19 +322,21 @@ def variance_lowrank(
     Args:
         state: the GPIS (a built-in kernel: IMQ, SE or Matérn-5/2; others are evaluated exactly).
         points: ``(m, d)`` query points, e.g. mesh vertices.
-        tol: residual tolerance relative to the prior variance ``k(0)``; the variance error is
-            about ``tol * k(0)`` (measured).
+        tol: residual tolerance relative to the prior variance ``k(0)``, in ``(0, 1)``; the
+            variance error is about ``tol * k(0)`` (measured).
         spacing: edge of the voxels the landmark candidates are subsampled with (default
             ``l / 8``).
         max_rank: at most this many landmarks (then the tolerance may not be reached; such
             queries fall back to exact).
         block: query points per block of the interpolation.
+        fallback: evaluate exactly when that is cheaper (by the flop model); False always
+            interpolates (for tests and measurements).
 
     Returns:
         ``(variance (m,) in the state's dtype, LowRankInfo)``.
     """
-    if not (np.isfinite(tol) and tol > 0):
-        raise GPISError(f"variance_lowrank: tol must be a positive number, got {tol!r}")
+    if not (np.isfinite(tol) and 0 < tol < 1):
+        raise GPISError(f"variance_lowrank: tol must be in (0, 1), got {tol!r}")
     Q = np.asarray(points, np.float64)
     m, n = len(Q), int(state.n)
     kern = _np_kernel(state)
@@ -352,7 +355,7 @@ def variance_lowrank(
     C = Q[cand]
     Lp, piv, rank, _ = lapack.dpstrf(kern(_sqdist(C, C), ell), lower=1, tol=tol_abs)
     r = int(min(rank, max_rank))
-    if _exact_is_cheaper(state, m, r, len(C)):
+    if fallback and _exact_is_cheaper(state, m, r, len(C)):
         var = variance_exact(state, Q)
         return var, LowRankInfo(r, len(C), 0.0, m, "exact")
     LZ = np.tril(Lp[:r, :r])
