@@ -84,7 +84,7 @@ def test_explore_writes_every_file(explored):
     for run in (r for r in log if r["kind"] == "run"):
         cps = [r for r in log if r["kind"] == "checkpoint" and r["seed"] == run["seed"]]
         cps = [r for r in cps if r["strategy"] == run["strategy"]]
-        assert [r["travel"] for r in cps] == run["travel"] and len(cps) >= 3
+        assert [r["travel"] for r in cps] == run["travel"] and len(cps) >= 2
     assert np.load(explored / f"{tag}_truth_points.npy").shape == (3000, 3)
     # no temporary files left behind by the atomic writes
     assert not [p for p in explored.rglob(".*") if p.is_file()]

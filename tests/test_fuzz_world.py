@@ -254,9 +254,11 @@ def test_float32_far_from_the_origin_is_refused_with_the_rule():
             K.explore(far, "greedy", budget=0.1)
     # the rule: eps32 * max|x| > FLOAT32_RESOLUTION_RATIO * spacing, over the workspace bounds
     rule = K.check_float32_resolution
-    rule(shapes.Box(position=(1e3, 0, 0)).bounds(0.2), 0.01, jnp.float32)  # 0.12 mm: fine
+    rule(shapes.Box(position=(1e4, 0, 0)).bounds(0.2), 0.01, jnp.float32)  # 1.2 mm: fine
     with pytest.raises(ValueError, match="float32"):
-        rule(shapes.Box(position=(1e4, 0, 0)).bounds(0.2), 0.01, jnp.float32)
+        rule(shapes.Box(position=(1e5, 0, 0)).bounds(0.2), 0.01, jnp.float32)  # 12 mm
+    with pytest.raises(ValueError, match="float32"):  # finer sampling, stricter
+        rule(shapes.Box(position=(1e4, 0, 0)).bounds(0.2), 0.004, jnp.float32)
     rule(far.bounds(0.2), 0.01, jnp.float64)  # float64 is never refused
 
 

@@ -60,13 +60,15 @@ from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module sinc
 from jaxgpis.strategies import policies
 from jaxgpis.strategies.policies import Observation, Plan, PlanKind, Policy
 
-FLOAT32_RESOLUTION_RATIO = 0.1
+FLOAT32_RESOLUTION_RATIO = 0.25
 """In float32, :func:`explore` refuses an object whose coordinates are resolved more coarsely
-than ``FLOAT32_RESOLUTION_RATIO * spacing``: the rule is ``eps32 * max|x| > 0.1 * spacing``
-over the workspace bounds (``eps32 = 1.19e-7``), i.e. farther than about 8.4 km from the origin
-at the default 1 cm spacing. Measured (``benchmarks/results/float32_offset.json``): the
-Hausdorff error of a float32 run grows once the coordinates' resolution nears the spacing.
-Enable float64 or move the world frame near the object."""
+than ``FLOAT32_RESOLUTION_RATIO * spacing``: the rule is ``eps32 * max|x| > 0.25 * spacing``
+over the workspace bounds (``eps32 = 1.19e-7``), i.e. farther than about 21 km from the origin
+at the default 1 cm spacing. Measured on the paper's box (greedy, 1 m,
+``benchmarks/results/float32_offset.json``): at 10 km (``eps32 |x| = 0.12 spacing``) the
+Hausdorff error is that of a run at the origin (0.27 m against 0.22-0.28 m from 0 to 1 km); at
+100 km (1.2 spacing) the run did not finish in 900 s; at 1000 km (12 spacing) it ends "ok" with
+0.69 m. Enable float64 or move the world frame near the object."""
 
 _MAX_WAYPOINTS = 512
 _MAX_IDLE_PLANS = 3  # plans in a row without travel before a run gives up ("stalled")
