@@ -28,6 +28,24 @@ def variance(state: GPISState, x: jax.Array) -> jax.Array:
     return gpis.variance(state, x)
 
 
+def surface_std(state: GPISState, x: jax.Array, grad_floor: float = 0.5) -> jax.Array:
+    """Level-set position uncertainty ``a(x) = sqrt(V_F(x)) / max(|grad mu_F(x)|, g0)`` (m).
+
+    Near the estimated surface the zero level set moves by ``delta = -f / |grad mu|`` when the
+    field changes by ``f`` (first order), so ``sigma / |grad mu|`` is the standard deviation of
+    the surface's position along its normal: how far the true surface could be from the mean's
+    zero set at ``x``. Unlike the variance (eq. 9) it is large where the mean is flat -- the
+    bulges and lids of the estimate far from the data, where the worst-case (Hausdorff) error
+    lives -- and it is comparable between models with different kernel amplitudes. The floor
+    ``grad_floor`` (1/m) keeps it finite where the gradient vanishes.
+    """
+    v = gpis.variance(state, x)
+    g = gpis.mean_grad(state, x)
+    g2 = jnp.dot(g, g)
+    floor = jnp.asarray(grad_floor, v.dtype)
+    return jnp.sqrt(v + jnp.finfo(v.dtype).tiny) * jax.lax.rsqrt(jnp.maximum(g2, floor**2))
+
+
 def normal_finding(n_desired) -> Acquisition:
     """Normal-finding acquisition ``a(x) = <n_d, n_F(x)> / ||n_d||`` (eq. 30), in ``[-1, 1]``.
 

@@ -22,29 +22,84 @@ __all__ = [
     "MAX_ROWS",
     "MIN_SPACING",
     "MODELS",
+    "ModelSpec",
     "RECOMMENDED_MODEL",
     "RECOMMENDED_STRATEGY",
     "STRATEGIES",
     "ExploreConfig",
     "ExploreResult",
     "model_params",
+    "model_spec",
 ]
 
-STRATEGIES = ("greedy", "global", "random_probe", "active_probe", "greedy_global")
-MODELS = ("paper", "prior")
+STRATEGIES = ("greedy", "global", "random_probe", "active_probe", "greedy_global", "coverage")
+MODELS = ("paper", "prior", "free", "prior_free")
 #: the best configuration measured so far by ``benchmarks/shapes.py`` (its targets are checked
 #: for it); :func:`explore`'s defaults stay the paper's until the full benchmark confirms it
 RECOMMENDED_MODEL = "prior"
 RECOMMENDED_STRATEGY = "global"
 
 
+@dataclasses.dataclass(frozen=True)
+class ModelSpec:
+    """What a surface model name means (see ``ExploreConfig.model``).
+
+    Attributes:
+        params: the GPIS hyperparameters it runs with (for ``"prior"``: after the switch).
+        start_params: the hyperparameters before the first prior fit (the same as ``params``
+            unless the model switches kernels at the first fit, as ``"prior"`` does).
+        prior: whether a superquadric prior mean is fitted to the contacts.
+        free_offsets: distances (m) along the sensed contact normal at which every contact also
+            records a free-space point (the probe's tip and shaft; empty: none).
+        distance_labels: free-space points are labelled with the saturated distance
+            ``tanh(free_slope * d)`` (``d``: their distance from the contact they were sensed
+            at; a distance-valued GPIS, cf. Log-GPIS) instead of the paper's ``1``.
+    """
+
+    params: GPISParams
+    start_params: GPISParams
+    prior: bool = False
+    free_offsets: tuple = ()
+    distance_labels: bool = False
+
+
+def model_spec(model: str) -> ModelSpec:
+    """The :class:`ModelSpec` of a surface model name.
+
+    * ``"paper"``: the paper's GPIS (constant prior mean 1, IMQ ``l = 0.2``, ``sigma_n = 0.3``),
+      free space labelled 1.
+    * ``"prior"``: the paper's GPIS until the first superquadric prior fit, then a Matern-5/2
+      (``l = 0.1``, ``sigma_n = 0.1``) residual GP on that prior.
+    * ``"free"``: a distance-valued GPIS: Matern-5/2 ``l = 0.1``, ``sigma_n = 0.1``, constant
+      prior mean 1; every contact also records the free points 2, 5 and 10 cm out along its
+      normal, and every free point (these, the approach, the touch approaches) is labelled
+      ``tanh(10 d)`` by its distance ``d`` from the surface point it was sensed from.
+    * ``"prior_free"``: ``"free"`` with the superquadric prior mean of ``"prior"`` fitted as
+      soon as there are ``prior_min_contacts`` contacts (the same kernel before and after: the
+      switch is one forward solve).
+    """
+    paper = GPISParams()
+    residual = GPISParams(length_scale=0.1, noise=0.1, kernel="matern52")
+    if model == "paper":
+        return ModelSpec(paper, paper)
+    if model == "prior":
+        return ModelSpec(residual, paper, prior=True)
+    if model == "free":
+        return ModelSpec(residual, residual, free_offsets=FREE_OFFSETS, distance_labels=True)
+    if model == "prior_free":
+        return ModelSpec(
+            residual, residual, prior=True, free_offsets=FREE_OFFSETS, distance_labels=True
+        )
+    raise ValueError(f"unknown model {model!r}; use one of {MODELS}")
+
+
 def model_params(model: str) -> GPISParams:
     """The GPIS hyperparameters of a surface model (see ``ExploreConfig.model``)."""
-    if model == "paper":
-        return GPISParams()
-    if model == "prior":
-        return GPISParams(length_scale=0.1, noise=0.1, kernel="matern52")
-    raise ValueError(f"unknown model {model!r}; use one of {MODELS}")
+    return model_spec(model).params
+
+
+#: free-space offsets (m) along the contact normal of the distance-valued models
+FREE_OFFSETS = (0.02, 0.05, 0.1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,8 +140,9 @@ class ExploreConfig:
             ``l = 0.2``, ``sigma_n = 0.3``). ``"prior"``: a superquadric prior mean fitted to the
             contacts (:mod:`jaxgpis.priors`), re-fitted every ``prior_refit_distance`` metres of
             travel, with a short-range GP (Matern-5/2, ``l = 0.1``, ``sigma_n = 0.1``) on the
-            residual, so untouched regions extrapolate the object instead of bulging. See
-            :func:`model_params`.
+            residual, so untouched regions extrapolate the object instead of bulging.
+            ``"free"`` and ``"prior_free"``: distance-valued models with the probe's free space
+            along every contact normal. See :func:`model_spec`.
         prior_refit_distance: travel (m) between two prior fits (its own schedule: metric
             checkpoints never trigger one).
         prior_min_contacts: contacts before the first prior fit (about 1 m of sliding); until
@@ -95,6 +151,11 @@ class ExploreConfig:
         prior_offsets: the prior fit also keeps free-space points this far (m) outside every
             second contact along the sensed contact normal (the idealised sensor reads the true
             normal; a robot reads the force direction). They enter the fit only, not the GP.
+        free_offsets: free-space points recorded with every contact, these distances (m) out
+            along the sensed normal (the probe's tip and shaft); None: the model's
+            (:func:`model_spec`), ``()``: none.
+        free_slope: slope ``s`` (1/m) of the distance labels ``tanh(s d)`` of the models with
+            ``distance_labels`` (the superquadric prior's slope, so labels and prior agree).
     """
 
     alpha: float = 0.04
@@ -121,6 +182,8 @@ class ExploreConfig:
     prior_refit_distance: float = 0.25
     prior_min_contacts: int = 100
     prior_offsets: tuple = (0.02, 0.05)
+    free_offsets: tuple | None = None
+    free_slope: float = 10.0
 
     def __post_init__(self):
         c = functools.partial(_check, "ExploreConfig")
@@ -150,6 +213,9 @@ class ExploreConfig:
         c("prior_min_contacts", self.prior_min_contacts, lo=4, integer=True)
         for d in self.prior_offsets:
             c("prior_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0)
+        for d in self.free_offsets or ():
+            c("free_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0)
+        c("free_slope", self.free_slope, lo=0.0, lo_open=True, hi=1e4)
         check_vector(self.start_direction, "ExploreConfig.start_direction", nonzero=True)
         check_vector(self.start_offset, "ExploreConfig.start_offset")
         if self.model not in MODELS:
@@ -161,9 +227,30 @@ class ExploreConfig:
             )
 
     @property
+    def spec(self) -> ModelSpec:
+        """The :class:`ModelSpec` of ``model`` with ``free_offsets`` applied."""
+        spec = model_spec(self.model)
+        if self.free_offsets is not None:
+            spec = dataclasses.replace(spec, free_offsets=tuple(self.free_offsets))
+        return spec
+
+    def free_value(self, distance):
+        """Label of a free-space point ``distance`` (m) from the surface (array-like)."""
+        d = np.asarray(distance, float)
+        if self.spec.distance_labels:
+            return np.tanh(self.free_slope * d)
+        return np.ones_like(d)
+
+    @property
+    def free_rows(self) -> tuple:
+        """The static ``free`` tuple of :func:`jaxgpis.sim.ideal.observe_contact`."""
+        offs = self.spec.free_offsets
+        return tuple((float(d), float(self.free_value(d))) for d in offs)
+
+    @property
     def rows_per_contact(self) -> int:
-        """GP rows one contact sample takes (1 value + the normal rows)."""
-        return _NORMAL_MODES[self.normals]
+        """GP rows one contact sample takes (1 value + the normal rows + free-space rows)."""
+        return _NORMAL_MODES[self.normals] + len(self.spec.free_offsets)
 
 
 _NORMAL_MODES = {"none": 1, "tangent": 3, "gradient": 4}

@@ -115,16 +115,35 @@ def _trace(shape: Shape, o, d, max_distance, tol: float = 1e-6, iters: int = 512
 _trace_jit = jax.jit(_trace, static_argnums=(0, 4, 5))
 
 
-def observe_contact(state: GPISState, shape: Shape, p, normals: str, magnitude: float):
+def observe_contact(
+    state: GPISState, shape: Shape, p, normals: str, magnitude: float, free: tuple = ()
+):
     """Record a contact at ``p`` (value 0) and, if the sensor gives them, its normal
     (``normals``: ``"none"``, ``"tangent"`` or ``"gradient"``, see :func:`jaxgpis.add_normal`;
-    the idealised sensor reads the true shape's normal)."""
+    the idealised sensor reads the true shape's normal) and free space along it.
+
+    ``free`` is a static tuple of ``(distance, value)`` pairs: for each, the point ``distance``
+    metres out along the sensed normal is recorded with label ``value`` -- the free space the
+    probe's own tip and shaft occupy (the controller holds the probe along the normal, eq. 11).
+    A point that is not free (the shaft would meet another part of the object: the true distance
+    is below half the offset) is not recorded, as a robot whose shaft touched would not.
+    """
     zero = jnp.zeros((), p.dtype)
     if normals == "none":
-        return gpis.add(state, p, zero)
+        state = gpis.add(state, p, zero)
+    else:
+        n = shape.normal(p)
+        mag = None if normals == "tangent" else magnitude
+        state = gpis.add_normal(state, p, n, magnitude=mag, value=zero)
+    if not free:
+        return state
     n = shape.normal(p)
-    mag = None if normals == "tangent" else magnitude
-    return gpis.add_normal(state, p, n, magnitude=mag, value=zero)
+    for dist, value in free:
+        q = p + jnp.asarray(dist, p.dtype) * n
+        ok = shape.sdf(q) > 0.5 * dist
+        label = jnp.asarray(value, p.dtype)
+        state = jax.lax.cond(ok, lambda s, q=q, v=label: gpis.add(s, q, v), lambda s: s, state)
+    return state
 
 
 def start_ray(shape: Shape, direction, offset, margin: float):
@@ -190,7 +209,9 @@ class _Loop(NamedTuple):
     steps: jax.Array  # iterations of this call
 
 
-def _advance(loop: _Loop, shape, p_new, d, spacing, normals, magnitude, waypoint=None) -> _Loop:
+def _advance(
+    loop: _Loop, shape, p_new, d, spacing, normals, magnitude, waypoint=None, free=()
+) -> _Loop:
     """Take the step to ``p_new``; record a contact sample if the probe moved (samples are
     taken per distance travelled: a blocked step records nothing)."""
     sl = loop.slide
@@ -198,7 +219,7 @@ def _advance(loop: _Loop, shape, p_new, d, spacing, normals, magnitude, waypoint
     moved = step >= 0.5 * spacing
     state = jax.lax.cond(
         moved,
-        lambda s: observe_contact(s, shape, p_new, normals, magnitude),
+        lambda s: observe_contact(s, shape, p_new, normals, magnitude, free),
         lambda s: s,
         sl.state,
     )
@@ -211,7 +232,7 @@ def _advance(loop: _Loop, shape, p_new, d, spacing, normals, magnitude, waypoint
 
 @partial(
     jax.jit,
-    static_argnames=("shape", "acquisition", "max_steps", "normals", "magnitude"),
+    static_argnames=("shape", "acquisition", "max_steps", "normals", "magnitude", "free"),
 )
 def greedy_slide(
     slide: Slide,
@@ -224,9 +245,11 @@ def greedy_slide(
     max_steps: int,
     normals: str = "none",
     magnitude: float = 5.0,
+    free: tuple = (),
 ) -> tuple[Slide, jax.Array, jax.Array]:
     """Greedy sliding (eq. 28) until ``travel >= until``, ``max_steps`` iterations, or
-    :data:`BLOCKED_LIMIT` blocked steps in a row: one GP update and one step per sample.
+    :data:`BLOCKED_LIMIT` blocked steps in a row: one GP update and one step per sample
+    (plus the free-space rows ``free`` of :func:`observe_contact`).
 
     Returns:
         ``(slide, path, count)``: the carry, the ``(max_steps + 1, 3)`` contact samples of this
@@ -240,7 +263,7 @@ def greedy_slide(
         sl = c.slide
         d = greedy_reference(sl.state, sl.p, sl.prev, acquisition, alpha)
         p_new = slide_step(shape, sl.state, sl.p, d, spacing)
-        return _advance(c, shape, p_new, d, spacing, normals, magnitude)
+        return _advance(c, shape, p_new, d, spacing, normals, magnitude, free=free)
 
     dtype = slide.state.dtype
     c = _Loop(slide, jnp.zeros((max_steps + 1, 3), dtype), jnp.int32(0), jnp.int32(0))
@@ -248,7 +271,7 @@ def greedy_slide(
     return c.slide, c.path, c.count
 
 
-@partial(jax.jit, static_argnames=("shape", "max_steps", "normals", "magnitude"))
+@partial(jax.jit, static_argnames=("shape", "max_steps", "normals", "magnitude", "free"))
 def path_slide(
     slide: Slide,
     waypoints,
@@ -260,6 +283,7 @@ def path_slide(
     max_steps: int,
     normals: str = "none",
     magnitude: float = 5.0,
+    free: tuple = (),
 ) -> tuple[Slide, jax.Array, jax.Array]:
     """Slide towards successive waypoints (projected into the GP tangent plane) until all
     ``n_waypoints`` are reached, ``travel >= until`` or ``max_steps`` iterations. A waypoint
@@ -280,7 +304,7 @@ def path_slide(
         p_new = jnp.where(reached, sl.p, slide_step(shape, sl.state, sl.p, d, spacing))
         moved = jnp.linalg.norm(p_new - sl.p) >= 0.5 * spacing
         nxt = sl.waypoint + (reached | ~moved).astype(sl.waypoint.dtype)
-        out = _advance(c, shape, p_new, d, spacing, normals, magnitude, waypoint=nxt)
+        out = _advance(c, shape, p_new, d, spacing, normals, magnitude, waypoint=nxt, free=free)
         # reaching a waypoint is not a blocked step
         blocked = jnp.where(reached, sl.blocked, out.slide.blocked)
         return out._replace(slide=out.slide._replace(blocked=blocked, prev=sl.prev))

@@ -47,7 +47,9 @@ from jaxgpis.sim.explore_config import (  # noqa: F401  (public names of this mo
     STRATEGIES,
     ExploreConfig,
     ExploreResult,
+    ModelSpec,
     model_params,
+    model_spec,
 )
 from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module since round 1)
     GreedyRun,
@@ -56,7 +58,7 @@ from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module sinc
     ray_cast,
     slide_step,
 )
-from jaxgpis.strategies import policies
+from jaxgpis.strategies import coverage, policies
 from jaxgpis.strategies.policies import Observation, Plan, PlanKind, Policy
 
 _MAX_WAYPOINTS = 512
@@ -75,6 +77,10 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
         return policies.GreedyGlobal(
             acquisition, cfg.retarget_ratio, cfg.retarget_distance, cfg.plan_resolution
         )
+    if strategy == "coverage":
+        return coverage.CoveragePolicy(
+            acquisition, cfg.t_star, cfg.min_horizon, cfg.plan_resolution, cfg.spacing
+        )
     if strategy == "random_probe":
         return policies.RandomProbe()
     if strategy == "active_probe":
@@ -83,7 +89,7 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
 
 
 _add_jit = jax.jit(gpis.add)
-_contact_jit = jax.jit(ideal.observe_contact, static_argnums=(1, 3, 4))
+_contact_jit = jax.jit(ideal.observe_contact, static_argnums=(1, 3, 4, 5))
 
 
 class Recorder:
@@ -169,17 +175,22 @@ class Run:
         self.path: list[np.ndarray] = []
         self.contact: list[bool] = []
         self.touches: list[np.ndarray] = []
-        self.next_refit = 0.0 if cfg.model == "prior" else math.inf
+        self.next_refit = 0.0 if cfg.spec.prior else math.inf
         self.t0 = time.perf_counter()
 
     # -- data ---------------------------------------------------------------------------------
-    def add_points(self, X, y):
+    def add_points(self, X, y, free: bool = True):
+        """Add samples; a contact (``y = 0``) is observed by the sensor (its normal and, with
+        ``free``, the model's free space along it: :func:`jaxgpis.sim.ideal.observe_contact`)."""
         X = jnp.asarray(np.asarray(X), self.state.dtype)
         y = jnp.asarray(np.asarray(y), self.state.dtype)
         cfg = self.cfg
+        rows = cfg.free_rows if free else ()
         for i in range(len(X)):
-            if float(y[i]) == 0.0 and cfg.normals != "none":
-                s = _contact_jit(self.state, self.shape, X[i], cfg.normals, cfg.normal_magnitude)
+            if float(y[i]) == 0.0 and (cfg.normals != "none" or rows):
+                s = _contact_jit(
+                    self.state, self.shape, X[i], cfg.normals, cfg.normal_magnitude, rows
+                )
             else:
                 s = _add_jit(self.state, X[i], y[i])
             if int(s.status) == gpis.Status.OK:
@@ -210,9 +221,10 @@ class Run:
         prior = _fit_prior_jit(
             jnp.asarray(Xp, dtype), jnp.asarray(mask), jnp.asarray(Fp, dtype), jnp.asarray(fmask)
         )
-        if self.state.prior is None:
-            if float(prior.weight) == 0.0:
-                return  # the fit failed: stay with the paper's model for now
+        spec = cfg.spec
+        if float(prior.weight) == 0.0 and self.state.prior is None:
+            return  # the fit failed: stay with the model before the prior for now
+        if self.state.prior is None and spec.start_params != spec.params:
             # the first prior: switch from the paper's GP to the residual GP (one
             # refactorisation of the n rows so far; every later fit is one forward solve)
             X, y = gpis.valid_data(self.state)
@@ -255,7 +267,9 @@ class Run:
             n_max=n_free,
         )
         free = np.asarray(free)[np.asarray(ok)]
-        self.add_points(free, np.ones(len(free)))
+        # distance-valued models label them by the distance along the ray to the contact
+        dist = np.linalg.norm(free - np.asarray(contact)[None], axis=1) if bool(hit) else 1e3
+        self.add_points(free, cfg.free_value(np.broadcast_to(dist, (len(free),))))
         self.log(free, False)
         if not bool(hit):  # the probe went all the way and found free space only
             return None
@@ -269,7 +283,12 @@ class Run:
         """Execute a GREEDY or PATH plan until ``travel >= until`` (or the plan is done)."""
         cfg = self.cfg
         dtype = self.state.dtype
-        kw = dict(shape=self.shape, normals=cfg.normals, magnitude=cfg.normal_magnitude)
+        kw = dict(
+            shape=self.shape,
+            normals=cfg.normals,
+            magnitude=cfg.normal_magnitude,
+            free=cfg.free_rows,
+        )
         togo = until - float(slide.travel)
         if plan.kind == PlanKind.GREEDY:
             steps = _bucket(int(math.ceil(togo / cfg.spacing * 4)) + 8)
@@ -318,8 +337,9 @@ class Run:
         offsets = np.linspace(cfg.approach_length, cfg.free_min_distance, n_free)
         free = target[None] + offsets[:, None] * n_true[None]
         travel += float(np.linalg.norm(target - p)) + cfg.lift_cost
-        self.add_points(free, np.ones(len(free)))
-        self.add_points(target[None], [0.0])
+        self.add_points(free, cfg.free_value(offsets))
+        # the touch's own approach along the normal is its free space
+        self.add_points(target[None], [0.0], free=False)
         self.touches.append(target)
         self.log(free, False)
         self.log([target], True)
@@ -457,7 +477,7 @@ def explore(
         raise ValueError(f"budget must be a positive number of metres, got {budget}")
     cfg = dataclasses.replace(config or ExploreConfig(), **overrides)
     # the prior model starts as the paper's GPIS and switches at its first prior fit
-    params = params or model_params("paper")
+    params = params or cfg.spec.start_params
     policy = make_policy(strategy, cfg, acquisition) if isinstance(strategy, str) else strategy
     name = getattr(policy, "name", type(policy).__name__)
     seed = (
@@ -473,7 +493,7 @@ def explore(
             "no_contact",
             "the start ray along start_direction never meets the object: no contact within reach",
         )
-    if cfg.model == "prior":
+    if cfg.spec.prior:
         run.refit_prior(0.0)
     rec = Recorder(run)
     rec.record(0.0)

@@ -8,6 +8,7 @@
   drives any of them.
 """
 
+from jaxgpis.strategies.coverage import CoveragePolicy, contact_points, coverage_path
 from jaxgpis.strategies.global_path import (
     GlobalPath,
     acquisition_values,
@@ -19,6 +20,7 @@ from jaxgpis.strategies.global_path import (
 from jaxgpis.strategies.greedy import greedy_direction, projected_gradient, tangent_projector
 from jaxgpis.strategies.policies import (
     ActiveProbe,
+    GlobalMemory,
     GlobalPolicy,
     Greedy,
     GreedyGlobal,
@@ -33,6 +35,8 @@ from jaxgpis.strategies.policies import (
 
 __all__ = [
     "ActiveProbe",
+    "CoveragePolicy",
+    "GlobalMemory",
     "GlobalPolicy",
     "Greedy",
     "GreedyGlobal",
@@ -45,6 +49,8 @@ __all__ = [
     "path_reference",
     "GlobalPath",
     "acquisition_values",
+    "contact_points",
+    "coverage_path",
     "edge_weights",
     "global_path",
     "greedy_direction",

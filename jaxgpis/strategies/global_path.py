@@ -90,6 +90,8 @@ def global_path(
     mesh: surface.SurfaceMesh,
     acquisition: Acquisition = variance,
     a_floor: float = 1e-3,
+    exclude=None,
+    exclude_radius: float = 0.0,
 ) -> GlobalPath:
     """Solve eq. 29 on the mesh: the cheapest path (weights ``1/a``) to ``argmax_V a``.
 
@@ -101,6 +103,10 @@ def global_path(
             ``mesh.variance`` when present).
         a_floor: acquisitions that can be zero or negative (normal finding, penalties) are
             shifted so that the smallest value on the mesh becomes ``a_floor`` times the range.
+        exclude: optional ``(k, 3)`` points (e.g. targets a policy failed to reach): vertices
+            within ``exclude_radius`` of any of them are not chosen as the target (they stay in
+            the graph). If that excludes every vertex, the exclusion is ignored.
+        exclude_radius: radius (m) of the excluded balls.
 
     Returns:
         The :class:`GlobalPath`.
@@ -127,12 +133,22 @@ def global_path(
     nv = len(V)
     graph = coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(nv, nv)).tocsr()
     start = int(np.argmin(np.linalg.norm(V - np.asarray(x0, np.float64)[None], axis=1)))
-    target = int(np.argmax(a_v))
+    score = a_v
+    if exclude is not None and len(exclude) and exclude_radius > 0:
+        ex = np.asarray(exclude, np.float64).reshape(-1, 3)
+        d2 = ((V[:, None, :] - ex[None]) ** 2).sum(-1).min(1)
+        allowed = d2 > exclude_radius**2
+        if allowed.any():
+            score = np.where(allowed, a_v, -np.inf)
+    target = int(np.argmax(score))
     dist, pred = dijkstra(graph, directed=False, indices=start, return_predecessors=True)
     if not np.isfinite(dist[target]):
         # the target lies on another connected component: head for the best reachable vertex
         reachable = np.isfinite(dist)
-        target = int(np.flatnonzero(reachable)[np.argmax(a_v[reachable])])
+        best = np.where(reachable, score, -np.inf)
+        if not np.isfinite(best).any():
+            best = np.where(reachable, a_v, -np.inf)
+        target = int(np.argmax(best))
     path = [target]
     while path[-1] != start:
         path.append(int(pred[path[-1]]))

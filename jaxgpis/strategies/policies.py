@@ -44,6 +44,7 @@ from jaxgpis.strategies.greedy import greedy_direction
 
 __all__ = [
     "ActiveProbe",
+    "GlobalMemory",
     "GlobalPolicy",
     "Greedy",
     "GreedyGlobal",
@@ -197,6 +198,37 @@ class Greedy:
         return Plan.greedy(self.acquisition), None
 
 
+class GlobalMemory(NamedTuple):
+    """The state of :class:`GlobalPolicy`: what it remembers between plans.
+
+    Attributes:
+        n: data rows of the model when the last path was planned (-1: none planned yet).
+        target: ``(3,)`` target of the last path, or None.
+        tabu: targets that a path failed to reach, each ``(x, y, z, travel)`` (travel when it
+            failed); they are not chosen again for ``tabu_travel`` metres.
+    """
+
+    n: int = -1
+    target: np.ndarray | None = None
+    tabu: tuple = ()
+
+    def update(self, obs: Observation, min_samples: int, tabu_travel: float):
+        """``(failed, tabu)`` at a new plan: whether the last path failed (it added fewer
+        than ``min_samples`` rows) and the tabu targets still in force (the failed one
+        added)."""
+        n = int(obs.state.n)
+        tabu = tuple(t for t in self.tabu if obs.travel - t[3] < tabu_travel)
+        failed = self.target is not None and n - self.n < min_samples
+        if failed:
+            tabu = (*tabu, (*np.asarray(self.target, float), obs.travel))
+        return failed, tabu
+
+    @staticmethod
+    def points(tabu: tuple) -> np.ndarray:
+        """``(k, 3)`` positions of tabu targets."""
+        return np.array([t[:3] for t in tabu], np.float64).reshape(-1, 3)
+
+
 @dataclasses.dataclass(frozen=True)
 class GlobalPolicy:
     """The paper's global strategy (eq. 29): Dijkstra on the current mesh, receding horizon.
@@ -205,12 +237,22 @@ class GlobalPolicy:
     re-plans when it has been travelled. Before a mesh exists (nothing on the planning grid yet),
     or when a plan led nowhere, it slides greedily for ``min_horizon``.
 
+    A path whose execution added fewer than ``min_samples`` data rows failed: its target lies on
+    a part of the estimated surface the probe cannot slide to (typically a bulge of the estimate
+    over an edge, in free space: every step towards it leaves the object and is projected back).
+    Re-planning on an unchanged model would give the same path again, for ever, so the target is
+    remembered (:class:`GlobalMemory`) and vertices within ``tabu_radius`` of it are not targets
+    again for ``tabu_travel`` metres; the policy slides greedily once before re-planning.
+
     Attributes:
         acquisition: ``a(state, x)``.
         t_star: fraction of each path travelled before re-planning.
         min_horizon: shortest stretch travelled per plan (m).
         plan_resolution: grid cells per axis of the planning mesh.
         spacing: a plan shorter than this (m) counts as leading nowhere.
+        min_samples: a path that added fewer rows than this failed.
+        tabu_radius: radius (m) around a failed target excluded from targets.
+        tabu_travel: travel (m) after which a failed target may be chosen again.
     """
 
     acquisition: Acquisition = variance
@@ -218,23 +260,36 @@ class GlobalPolicy:
     min_horizon: float = 0.05
     plan_resolution: int = 32
     spacing: float = 0.01
+    min_samples: int = 2
+    tabu_radius: float = 0.1
+    tabu_travel: float = 1.0
     name: str = "global"
 
-    def init(self, seed: int) -> None:
-        return None
+    def init(self, seed: int) -> GlobalMemory:
+        return GlobalMemory()
 
-    def plan(self, pstate, obs: Observation) -> tuple[Plan, None]:
+    def plan(self, pstate: GlobalMemory | None, obs: Observation) -> tuple[Plan, GlobalMemory]:
+        mem = GlobalMemory() if pstate is None else pstate
+        n = int(obs.state.n)
+        failed, tabu = mem.update(obs, self.min_samples, self.tabu_travel)
         greedy = Plan.greedy(self.acquisition, replan_after=self.min_horizon)
-        if obs.stalled:
-            return greedy, None
+        if obs.stalled or failed:
+            return greedy, GlobalMemory(n, None, tabu)
         mesh = _mesh(obs, self.plan_resolution)
         if mesh.is_empty:
-            return greedy, None
-        path = global_path(obs.state, obs.position, mesh, self.acquisition)
+            return greedy, GlobalMemory(n, None, tabu)
+        path = global_path(
+            obs.state,
+            obs.position,
+            mesh,
+            self.acquisition,
+            exclude=GlobalMemory.points(tabu),
+            exclude_radius=self.tabu_radius,
+        )
         pts = truncate_path(path.points, self.t_star, self.min_horizon)
         if len(pts) < 2 and path.length < self.spacing:
             pts = path.points
-        return Plan.path(pts), None
+        return Plan.path(pts), GlobalMemory(n, mesh.vertices[path.target], tabu)
 
 
 @dataclasses.dataclass(frozen=True)
