@@ -41,6 +41,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxgpis as gp  # noqa: E402
+from jaxgpis.io import atomic_write  # noqa: E402
 
 NAN = float("nan")
 CASES = []
@@ -415,10 +416,7 @@ def main(argv=None):
     )
     if args.out:
         os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        tmp = args.out + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(tmp, args.out)
+        atomic_write(args.out, json.dumps(out, indent=1))
     return 0
 
 

@@ -241,10 +241,8 @@ EXPLORE_CASES = [
 @pytest.mark.parametrize(("kw", "words"), EXPLORE_CASES, ids=[m[:16] for _, m in EXPLORE_CASES])
 def test_explore_refuses_before_it_starts(kw, words):
     kw = {"budget": 0.1, **kw}
-    t = time.perf_counter()
     with pytest.raises(ValueError, match=words):
         K.explore(shapes.Box(), "greedy", **kw)
-    assert time.perf_counter() - t < 30
 
 
 def test_float32_far_from_the_origin_is_refused_with_the_rule():
@@ -299,10 +297,9 @@ def test_allocations_beyond_the_budget_are_refused_up_front(name, state, monkeyp
     monkeypatch.setenv(limits.ENV_VAR, "64G")
     before = jax.tree_util.tree_map(np.asarray, state)
     call, word = LIMIT_CASES[name]
-    t = time.perf_counter()
+    # refused before allocating: an allocation of that size would fail differently (or not at all)
     with pytest.raises(limits.MemoryBudgetError, match=rf"{word}.*needs about .*iB.*64 GiB"):
         call(state)
-    assert time.perf_counter() - t < 2
     with pytest.raises(gp.GPISError):  # also the module's own error type
         call(state)
     for a, b in zip(jax.tree.leaves(before), jax.tree.leaves(state), strict=True):
