@@ -6,6 +6,7 @@
     python3 dev.py lint        # ruff check + ruff format --check on the Python code
     python3 dev.py test-slow   # the slow tests only
     python3 dev.py bench       # the microbenchmarks in benchmarks/
+    python3 dev.py docs        # the API reference from the docstrings (pdoc) -> docs/api/
 
 The virtual environment lives in ./.venv and is reused; set JAXGPIS_VENV to put it elsewhere.
 """
@@ -23,7 +24,8 @@ VENV = Path(os.environ.get("JAXGPIS_VENV", ROOT / ".venv"))
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
 STAMP = VENV / ".jaxgpis-installed"
-LINTED = ("jaxgpis", "tests", "benchmarks", "examples", "dev.py")  # Python code, not the *.md
+# the Python code, not the *.md
+LINTED = ("jaxgpis", "tests", "benchmarks", "examples", "docs", "dev.py")
 
 
 def run(*cmd: str | Path) -> None:
@@ -47,7 +49,7 @@ def ensure_env() -> None:
 def main(argv: list[str]) -> int:
     task = argv[0] if argv else "help"
     rest = argv[1:]
-    if task not in {"demo", "test", "test-slow", "bench", "lint"}:
+    if task not in {"demo", "test", "test-slow", "bench", "lint", "docs"}:
         print(__doc__)
         return 0 if task == "help" else 2
     ensure_env()
@@ -67,9 +69,13 @@ def main(argv: list[str]) -> int:
         elif task == "lint":  # CI runs it before the tests; `test` itself does not lint
             run(PY, "-m", "ruff", "check", *LINTED, *rest)
             run(PY, "-m", "ruff", "format", "--check", *LINTED)
+        elif task == "docs":
+            run(PY, ROOT / "docs" / "build_api.py", *rest)
         elif task == "bench":
             for script in sorted((ROOT / "benchmarks").glob("[!_]*.py")):
-                run(PY, script, *rest)
+                if script.name != "report.py":
+                    run(PY, script, *rest)
+            run(PY, ROOT / "benchmarks" / "report.py")  # the README tables from the new results
     except subprocess.CalledProcessError as e:
         return e.returncode
     return 0

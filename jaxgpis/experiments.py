@@ -9,6 +9,7 @@ it back exactly (the resume point of ``jaxgpis explore``).
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -47,6 +48,8 @@ def compare(
     progress: bool = True,
     done: dict[tuple[str, int], ExploreResult] | None = None,
     callback: Callable[[str, int, ExploreResult], None] | None = None,
+    explore_fn: Callable[..., ExploreResult] | None = None,
+    on_checkpoint: Callable[[str, int, dict], None] | None = None,
     **config,
 ) -> dict[tuple[str, int], ExploreResult]:
     """Run every strategy for every seed (same start direction per seed for all strategies).
@@ -61,6 +64,11 @@ def compare(
             again and are returned as given.
         callback: ``f(strategy, seed, result)`` called as each new run finishes (e.g. to log
             it to disk).
+        explore_fn: the simulator, called like :func:`~jaxgpis.sim.kinematic.explore`
+            (``shape, strategy, budget=, key=, start_direction=, progress=, **config``); default
+            the idealised one (the CLI passes a physics loop here).
+        on_checkpoint: ``f(strategy, seed, row)`` called at every checkpoint of every new run
+            as it is recorded (``row``: see :func:`~jaxgpis.sim.kinematic.explore`).
         **config: :class:`~jaxgpis.sim.kinematic.ExploreConfig` fields.
 
     Returns:
@@ -69,6 +77,12 @@ def compare(
     out = {}
     done = done or {}
     fixed_direction = config.pop("start_direction", None)
+
+    def hook(strat, seed):  # only simulators that log checkpoints get the argument
+        if on_checkpoint is None:
+            return {}
+        return {"on_checkpoint": functools.partial(on_checkpoint, strat, seed)}
+
     for seed in seeds:
         for strat in strategies:
             if (strat, seed) in done:
@@ -80,13 +94,14 @@ def compare(
                     flush=True,
                 )
             t = time.perf_counter()
-            out[strat, seed] = explore(
+            out[strat, seed] = (explore_fn or explore)(
                 shape,
                 strat,
                 budget=budget,
                 key=seed,
                 start_direction=fixed_direction or start_direction(seed),
                 progress=progress,
+                **hook(strat, seed),
                 **config,
             )
             if progress:
@@ -162,33 +177,8 @@ def history_rows(results: dict, tag: str) -> list[dict]:
     return rows
 
 
-def write_outputs(
-    results: dict,
-    out: Path,
-    shape: Shape,
-    tag: str = "box",
-    extra: dict | None = None,
-    travels=(0.5, 1.0, 2.0, 4.0, 8.0),
-) -> dict:
-    """Fig. 3e/3f as pictures, the final meshes with their paths, and the numbers as CSV/JSON.
-
-    Args:
-        results: ``{(strategy, seed): ExploreResult}`` from :func:`compare`.
-        out: output folder (created).
-        shape: the true object (its characteristic size scales the 5 % Hausdorff target).
-        tag: file name prefix.
-        extra: more keys for the summary JSON (e.g. the settings of the run).
-        travels: travel lengths (m) of the summary table.
-
-    Returns:
-        ``{"summary": the summary dict, "files": [paths written]}``. Every file is written
-        atomically; runs without a contact are left out of the curves and pictures.
-    """
-    from jaxgpis.plot import plot_curves, plot_mesh
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    strategies = _ordered(results)
+def _pictures(results, out: Path, tag: str, strategies, plot_curves, plot_mesh) -> list:
+    """Fig. 3e/3f and each strategy's final mesh with its path (first seed), as PNG files."""
     curves_u, curves_h = {}, {}
     for strat in strategies:
         runs = [r for (s, _), r in results.items() if s == strat and len(r.travel)]
@@ -234,6 +224,45 @@ def write_outputs(
                     paths=paths,
                 )
             )
+    return files
+
+
+def write_outputs(
+    results: dict,
+    out: Path,
+    shape: Shape,
+    tag: str = "box",
+    extra: dict | None = None,
+    travels=(0.5, 1.0, 2.0, 4.0, 8.0),
+) -> dict:
+    """Fig. 3e/3f as pictures, the final meshes with their paths, and the numbers as CSV/JSON.
+
+    Args:
+        results: ``{(strategy, seed): ExploreResult}`` from :func:`compare`.
+        out: output folder (created).
+        shape: the true object (its characteristic size scales the 5 % Hausdorff target).
+        tag: file name prefix.
+        extra: more keys for the summary JSON (e.g. the settings of the run).
+        travels: travel lengths (m) of the summary table.
+
+    Returns:
+        ``{"summary": the summary dict, "files": [paths written], "skipped": [what was not
+        written and why]}``. Every file is written atomically; runs without a contact are left
+        out of the curves and pictures; without matplotlib the pictures are skipped.
+    """
+    import importlib.util
+
+    from jaxgpis.plot import plot_curves, plot_mesh
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    strategies = _ordered(results)
+    files = []
+    skipped = []
+    if importlib.util.find_spec("matplotlib") is None:  # e.g. pip install 'jaxgpis[sim]'
+        skipped.append("the PNG pictures (no matplotlib: pip install 'jaxgpis[plot]')")
+    else:
+        files += _pictures(results, out, tag, strategies, plot_curves, plot_mesh)
     rows = history_rows(results, tag)
     fields = ["shape", "strategy", "seed", "travel", "n_points", "uncertainty"]
     fields += ["hausdorff", "chamfer"]
@@ -259,7 +288,7 @@ def write_outputs(
     }
     text = json.dumps(summary, indent=2, default=float)
     files.append(atomic_write(out / f"{tag}_summary.json", text))
-    return {"summary": summary, "files": [str(f) for f in files]}
+    return {"summary": summary, "files": [str(f) for f in files], "skipped": skipped}
 
 
 def final_rows(results: dict) -> list[dict]:
@@ -327,7 +356,7 @@ def format_table(rows: list[dict]) -> str:
         lines = [f"{'strategy':>14} {'travel':>6} {'U':>10} {'Hausdorff (m)':>14}"]
         for r in rows:
             lines.append(
-                f"{r['strategy']:>14} {r['travel']:6.1f} {r['U_median']:10.4f} "
+                f"{r['strategy']:>14} {r['travel']:6.2f} {r['U_median']:10.4f} "
                 f"{r['H_median']:14.4f}"
             )
         return "\n".join(lines)
@@ -337,7 +366,7 @@ def format_table(rows: list[dict]) -> str:
     ]
     for r in rows:
         lines.append(
-            f"{r['strategy']:>14} {r['travel']:6.1f} "
+            f"{r['strategy']:>14} {r['travel']:6.2f} "
             f"{r['U_median']:10.4f} [{r['U_min']:.4f}, {r['U_max']:.4f}]"
             f"{r['H_median']:14.4f} [{r['H_min']:.4f}, {r['H_max']:.4f}]"
         )
@@ -368,6 +397,7 @@ def save_run(result: ExploreResult, folder: Path, seed: int) -> dict:
                 arrays[f"mesh_{k}"] = np.asarray(v)
     atomic_write(folder / name, lambda tmp: np.savez(tmp, **arrays))
     return {
+        "kind": "run",
         "strategy": result.strategy,
         "seed": int(seed),
         "status": result.status,
@@ -414,6 +444,26 @@ def load_run(record: dict, folder: Path) -> ExploreResult:
         raise FileFormatError(f"cannot read the finished run {path}: {e}") from None
 
 
+def checkpoint_record(strategy: str, seed: int, row: dict) -> dict:
+    """The run-log record of one checkpoint (``kind: "checkpoint"``), for
+    :func:`~jaxgpis.io.append_jsonl`: the strategy, the seed and the checkpoint's metrics."""
+    return {"kind": "checkpoint", "strategy": strategy, "seed": int(seed), **row}
+
+
 def finished_runs(records: Iterable[dict], folder: Path) -> dict[tuple[str, int], ExploreResult]:
-    """``{(strategy, seed): result}`` of run-log records (a later record of a run wins)."""
-    return {(r["strategy"], int(r["seed"])): load_run(r, folder) for r in records}
+    """``{(strategy, seed): result}`` of the finished runs in run-log records (a later record of
+    a run wins; checkpoint records of runs killed before they finished are skipped).
+
+    Raises:
+        FileFormatError: a record lacks its strategy or seed, or its npz file is unreadable.
+    """
+    out = {}
+    for r in records:
+        if r.get("kind", "run") != "run":
+            continue
+        try:
+            key = (str(r["strategy"]), int(r["seed"]))
+        except (KeyError, TypeError, ValueError):
+            raise FileFormatError(f"a run-log record without strategy and seed: {r}") from None
+        out[key] = load_run(r, folder)
+    return out

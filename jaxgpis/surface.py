@@ -4,7 +4,9 @@ Extraction is coarse to fine: the mean is evaluated on a coarse grid first, and 
 inside coarse cells where the mean changes sign or comes close to zero (plus a one-cell margin);
 all other fine samples take the sign of their coarse cell. Marching cubes (scikit-image) runs on
 the fine grid, the normals are the GP's own (eq. 5, outwards), and the variance is evaluated only
-at the vertices, as one triangular solve with many right-hand sides per chunk.
+at the vertices, as one triangular solve with many right-hand sides per block
+(:mod:`jaxgpis.gpis.blocks`). For planning, :func:`extract_mesh` can evaluate in float32
+(``dtype``) and interpolate the cross-covariances from landmarks (``variance_tol``): see there.
 """
 
 from __future__ import annotations
@@ -20,16 +22,21 @@ from skimage import measure
 from jaxgpis.gpis import (
     GPISError,
     GPISState,
+    blocks,
     kappa_matrix,
-    predict,
     prior_rows,
-    resize,
     valid_mask,
     weights,
 )
+from jaxgpis.io import atomic_write
 from jaxgpis.kernels import pairwise_sqdist
-from jaxgpis.numerics import chunked_map
+from jaxgpis.limits import check_memory
+from jaxgpis.numerics import check_number
 from jaxgpis.priors import prior_mean
+
+# Bytes per grid sample at the peak of a mesh extraction: the fine values, the parent level's
+# 8 corner copies, the refinement masks and marching cubes' own copy (measured arrays, rounded up).
+GRID_BYTES_PER_SAMPLE = 24
 
 # Query points per compiled evaluation. Measured for the mean on a 128^3 grid at n = 1000
 # (float64, 2 cores): 1.4 s with chunks of ~1k points, 3.6-4 s with 4k-64k (out of cache).
@@ -98,11 +105,6 @@ def _normal_chunk(state: GPISState, b: jax.Array, X: jax.Array) -> jax.Array:
     return g / jnp.maximum(jnp.linalg.norm(g, axis=-1, keepdims=True), jnp.finfo(g.dtype).tiny)
 
 
-@jax.jit
-def _variance_chunk(state: GPISState, X: jax.Array) -> jax.Array:
-    return predict(state, X)[1]
-
-
 _weights_jit = jax.jit(weights)  # eager, Lt.T would be materialised before the solve
 
 
@@ -113,11 +115,7 @@ def compact(state: GPISState, multiple: int = 128) -> GPISState:
     so for a mesh it pays to drop the headroom once (one ``O(cap^2)`` copy) before evaluating
     thousands of points. Returns ``state`` itself when the saving would be small.
     """
-    n = int(state.n)
-    cap = max(int(np.ceil(max(n, 1) / multiple) * multiple), 1)
-    if cap >= 0.9 * state.capacity:
-        return state
-    return resize(state, cap)
+    return blocks.shrink(state, multiple)
 
 
 def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.ndarray:
@@ -129,15 +127,33 @@ def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.n
     if len(pts) == 0:
         return np.zeros((0,), state.dtype)
     b = _weights_jit(state) if b is None else b
-    return chunked_map(lambda P: _mean_chunk(state, b, P), pts, chunk)
+    return blocks.block_map(lambda P: _mean_chunk(state, b, P), pts, chunk)
 
 
-def evaluate_variance(state: GPISState, points, chunk: int = 2048) -> np.ndarray:
-    """Variance at many points: one multi-right-hand-side solve per chunk. ``(m, d) -> (m,)``."""
+def evaluate_variance(
+    state: GPISState, points, chunk: int | None = 2048, *, dtype=None, tol: float | None = None
+) -> np.ndarray:
+    """Variance at many points: one multi-right-hand-side solve per chunk. ``(m, d) -> (m,)``.
+
+    Args:
+        state: the GPIS (compact it first, see :func:`compact`: the cost is ``O(cap^2)`` per
+            point).
+        points: ``(m, d)`` query points.
+        chunk: points per solve (None: chosen by capacity).
+        dtype: evaluation dtype (None: the state's). ``np.float32`` halves the cost where the
+            values only rank (measured error about 1e-5 at n = 2000); the result is returned in
+            the state's dtype.
+        tol: None for the exact variance; a positive number interpolates the cross-covariances
+            from landmarks among the points (:func:`jaxgpis.gpis.blocks.variance_lowrank`,
+            error about ``tol * k(0)``), far cheaper for many points at large ``n``.
+    """
     pts = np.asarray(points, dtype=state.dtype)
     if len(pts) == 0:
         return np.zeros((0,), state.dtype)
-    return chunked_map(lambda P: _variance_chunk(state, P), pts, chunk)
+    if tol is not None:
+        return blocks.variance_lowrank(state, pts, tol)[0]
+    ev = state if dtype is None else blocks.cast(state, dtype)
+    return blocks.variance_exact(ev, pts.astype(ev.dtype), chunk).astype(state.dtype)
 
 
 def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.ndarray:
@@ -146,7 +162,7 @@ def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK, b=None) -> n
     if len(pts) == 0:
         return np.zeros((0, state.dim), state.dtype)
     b = _weights_jit(state) if b is None else b
-    return chunked_map(lambda P: _normal_chunk(state, b, P), pts, chunk)
+    return blocks.block_map(lambda P: _normal_chunk(state, b, P), pts, chunk)
 
 
 def _grid_axes(bounds: np.ndarray, res: int, dtype) -> list[np.ndarray]:
@@ -161,9 +177,13 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4, b=
     """The mean on a grid of ``resolution`` cells per axis, refined only near the zero level set.
 
     Starts on the lattice of every ``coarse``-th sample and halves the step until it reaches the
-    fine grid; at each level only cells whose corners change sign, or come within half their own
-    value range of zero (a local Lipschitz-style margin), are refined. Samples outside refined
-    cells keep the value of their parent lattice point, which has the right sign.
+    fine grid; at each coarser level only cells whose corners change sign, or come within half
+    their own value range of zero (a local Lipschitz-style margin), are refined; at the last
+    level the cells whose corners change sign, and then, until none is left, every fine cell
+    with a sign change that still has a corner not evaluated (closure: marching cubes reads
+    only exact values). Samples outside refined cells keep the value of their parent lattice
+    point, which has the right sign. On the box at n = 2000, resolution 64, this evaluates 35 %
+    fewer samples than margins at every level, with the same signs as the dense grid.
 
     Args:
         state: the GPIS.
@@ -176,10 +196,8 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4, b=
         ``(values, axes)``: ``(r+1, r+1, r+1)`` array (exact near the surface, a same-signed
         stand-in elsewhere) and the three axis coordinate arrays.
     """
+    res = check_grid_resolution(resolution, "evaluate_grid")
     bounds = _check_bounds(bounds)
-    res = int(resolution)
-    if res < 2:
-        raise GPISError(f"resolution must be >= 2, got {resolution}")
     axes = _grid_axes(bounds, res, state.dtype)
     step = max(int(coarse), 1)
     while step > 1 and res % step:
@@ -188,37 +206,69 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4, b=
     b = _weights_jit(state) if b is None else b
     idx = np.nonzero(np.ones((m, m, m), bool))
     vals = evaluate_mean(state, _lattice_points(axes, step, idx), b=b).reshape(m, m, m)
+    exact = np.ones((m, m, m), bool)
     while step > 1:
-        corners = np.stack(
-            [
-                vals[i : m - 1 + i, j : m - 1 + j, k : m - 1 + k]
-                for i in (0, 1)
-                for j in (0, 1)
-                for k in (0, 1)
-            ],
-            0,
-        )
-        lo, hi = corners.min(0), corners.max(0)
-        slack = 0.5 * (hi - lo)
+        lo, hi = _cell_range(vals)
+        slack = 0.5 * (hi - lo) if step > 2 else 0.0
         active = (lo - slack <= 0.0) & (hi + slack >= 0.0)
         step //= 2
         m2 = 2 * (m - 1) + 1
         up = np.arange(m2) // 2
         fine = vals[np.ix_(up, up, up)]  # parent values (same sign outside active cells)
-        exact = np.zeros((m2, m2, m2), bool)
-        exact[::2, ::2, ::2] = True
+        done = np.zeros((m2, m2, m2), bool)
+        done[::2, ::2, ::2] = exact
         want = np.zeros((m2, m2, m2), bool)
         ci, cj, ck = np.nonzero(active)
         for oi in range(3):
             for oj in range(3):
                 for ok in range(3):
                     want[2 * ci + oi, 2 * cj + oj, 2 * ck + ok] = True
-        new = np.nonzero(want & ~exact)
+        new = np.nonzero(want & ~done)
         if len(new[0]):
             fine[new] = evaluate_mean(state, _lattice_points(axes, step, new), b=b)
-        # odd samples of inactive cells: take the value of a lattice corner of the same cell
-        vals, m = fine, m2
+            done[new] = True
+        vals, m, exact = fine, m2, done
+    # closure on the fine grid: every corner of a cell with a sign change is evaluated
+    while True:
+        lo, hi = _cell_range(vals)
+        crossing = (lo <= 0.0) & (hi > 0.0)
+        need = np.zeros_like(exact)
+        for i in (0, 1):
+            for j in (0, 1):
+                for k in (0, 1):
+                    need[i : m - 1 + i, j : m - 1 + j, k : m - 1 + k] |= crossing
+        new = np.nonzero(need & ~exact)
+        if not len(new[0]):
+            break
+        vals[new] = evaluate_mean(state, _lattice_points(axes, 1, new), b=b)
+        exact[new] = True
     return vals, axes
+
+
+def check_grid_resolution(resolution, where: str) -> int:
+    """``resolution`` as an int ``>= 2``, refused (before anything is allocated) when the grid of
+    ``(resolution + 1)^3`` samples would need more than the memory budget
+    (:mod:`jaxgpis.limits`, ``GRID_BYTES_PER_SAMPLE`` bytes per sample)."""
+    res = check_number(resolution, f"{where}: resolution", lo=2, integer=True, error=GPISError)
+    check_memory(
+        float(res + 1) ** 3 * GRID_BYTES_PER_SAMPLE,
+        f"{where}: resolution {res} ({res + 1}^3 grid samples)",
+        "lower resolution",
+        error=GPISError,
+    )
+    return res
+
+
+def _cell_range(vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest corner value of every cell of a cubic lattice of samples."""
+    m = vals.shape[0]
+    lo = hi = vals[: m - 1, : m - 1, : m - 1]
+    for i in (0, 1):
+        for j in (0, 1):
+            for k in (0, 1):
+                c = vals[i : m - 1 + i, j : m - 1 + j, k : m - 1 + k]
+                lo, hi = np.minimum(lo, c), np.maximum(hi, c)
+    return lo, hi
 
 
 def _check_bounds(bounds) -> np.ndarray:
@@ -234,6 +284,9 @@ def extract_mesh(
     resolution: int = 64,
     with_variance: bool = True,
     coarse: int = 4,
+    *,
+    dtype=None,
+    variance_tol: float | None = None,
 ) -> SurfaceMesh:
     """Mesh of the estimated surface ``mu_F = 0`` inside ``bounds`` (marching cubes).
 
@@ -243,16 +296,32 @@ def extract_mesh(
         resolution: grid cells per axis.
         with_variance: evaluate the vertex variance (the expensive part: ``V n^2`` flops).
         coarse: coarse-grid step (see :func:`evaluate_grid`).
+        dtype: evaluation dtype of the mean, the normals and the variance (None: the state's).
+            ``np.float32`` for a float64 state halves the cost where the mesh only steers
+            (planning); the weights are computed in the state's dtype and the arrays are
+            returned in it.
+        variance_tol: None for the exact vertex variance; a positive number interpolates the
+            cross-covariances from landmarks among the vertices
+            (:func:`jaxgpis.gpis.blocks.variance_lowrank`; error about ``variance_tol * k(0)``,
+            e.g. ``2e-7`` gives about 1e-6 for the paper's kernel), which costs ``r`` solves
+            (a few hundred) instead of one per vertex.
 
     Returns:
         A :class:`SurfaceMesh`; empty (``mesh.is_empty``) when the mean has no zero crossing in
         the box, e.g. before the first contact.
+
+    Raises:
+        GPISError: bad ``bounds`` or ``resolution``, or a grid beyond the memory budget
+            (:mod:`jaxgpis.limits`; also a ``MemoryBudgetError``), before anything is allocated.
     """
     if state.dim != 3:
         raise GPISError(f"extract_mesh needs a 3-D GPIS, got dim={state.dim}")
+    check_grid_resolution(resolution, "extract_mesh")
+    _check_bounds(bounds)
     state = compact(state)
-    b = _weights_jit(state)
-    values, axes = evaluate_grid(state, bounds, resolution, coarse, b=b)
+    ev = state if dtype is None else blocks.cast(state, dtype)
+    b = _weights_jit(state).astype(ev.dtype)
+    values, axes = evaluate_grid(ev, bounds, resolution, coarse, b=b)
     if not (values.min() < 0.0 < values.max()):
         return _empty_mesh(state.dtype)
     spacing = tuple(float(a[1] - a[0]) for a in axes)
@@ -260,9 +329,35 @@ def extract_mesh(
     verts = (verts + np.array([a[0] for a in axes])).astype(state.dtype)
     # skimage orients faces by the gradient: with mu growing outwards they are CCW from outside
     faces = faces.astype(np.int64)
-    normals = evaluate_normals(state, verts, b=b)
-    var = evaluate_variance(state, verts) if with_variance else None
+    normals = evaluate_normals(ev, verts, b=b).astype(state.dtype)
+    var = None
+    if with_variance and variance_tol is not None:
+        var = blocks.variance_lowrank(ev, verts, variance_tol)[0].astype(state.dtype)
+    elif with_variance:
+        var = blocks.variance_exact(ev, verts.astype(ev.dtype)).astype(state.dtype)
     return SurfaceMesh(verts, faces, normals, var)
+
+
+#: evaluation settings of :func:`planning_mesh` (measured in ``benchmarks/planning.py``)
+PLAN_DTYPE = np.float32
+#: landmark interpolation of the vertex variance from this many observations on: below it the
+#: landmarks (about 600-900 for the paper's kernel on a 0.75 m object) save too little
+PLAN_LOWRANK_MIN_N = 3000
+PLAN_VARIANCE_TOL = 1e-6
+
+
+def planning_mesh(state: GPISState, bounds, resolution: int = 32) -> SurfaceMesh:
+    """The mesh a host-side planner steers by (global re-plans, re-targets, active probing).
+
+    :func:`extract_mesh` with the mean, normals and vertex variance evaluated in float32 (the
+    planner only ranks and integrates ``1/a``: measured variance error about 1e-5, 0.3 % of the
+    smallest vertex variance at n = 2000) and, from :data:`PLAN_LOWRANK_MIN_N` observations on,
+    the vertex variance interpolated from landmarks (``variance_tol`` :data:`PLAN_VARIANCE_TOL`).
+    Returns arrays in the state's dtype. Metrics use :func:`extract_mesh` and
+    :func:`uncertainty_measure` (exact) instead.
+    """
+    tol = PLAN_VARIANCE_TOL if int(state.n) >= PLAN_LOWRANK_MIN_N else None
+    return extract_mesh(state, bounds, resolution, dtype=PLAN_DTYPE, variance_tol=tol)
 
 
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -274,13 +369,50 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
 
 
+def check_mesh(mesh: SurfaceMesh, where: str, normals: bool = False) -> None:
+    """Refuse a mesh whose vertices (or variance, or with ``normals`` its normals) are not all
+    finite, or whose faces index outside its vertices: such a mesh would turn into a NaN
+    measure or a file of NaNs.
+
+    Raises:
+        GPISError: naming the array and how many entries are bad.
+    """
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    if V.ndim != 2 or V.shape[1:] != (3,):
+        raise GPISError(f"{where}: mesh.vertices must have shape (V, 3), got {V.shape}")
+    arrays = [("vertices", V, (3,), True), ("normals", np.asarray(mesh.normals), (3,), normals)]
+    if mesh.variance is not None:
+        arrays.append(("variance", np.asarray(mesh.variance), (), True))
+    for name, a, tail, finite in arrays:
+        if a.shape != (len(V), *tail):
+            raise GPISError(f"{where}: mesh.{name} has shape {a.shape}, expected {(len(V), *tail)}")
+        if finite and not np.all(np.isfinite(a)):
+            bad = int(np.sum(~np.isfinite(a).reshape(len(a), -1).all(axis=1)))
+            raise GPISError(f"{where}: mesh.{name} must be finite, {bad} of {len(a)} are NaN/inf")
+    if F.ndim != 2 or F.shape[1:] != (3,):
+        raise GPISError(f"{where}: mesh.faces must have shape (F, 3), got {F.shape}")
+    if len(F) and (F.min() < 0 or F.max() >= len(V)):
+        raise GPISError(f"{where}: mesh.faces index outside the {len(V)} vertices")
+
+
 def surface_average(vertices, faces, values) -> float:
-    """Area-weighted average of per-vertex ``values`` over a triangle mesh (linear elements)."""
-    areas = face_areas(vertices, faces)
+    """Area-weighted average of per-vertex ``values`` over a triangle mesh (linear elements).
+
+    Raises:
+        GPISError: an empty mesh, or non-finite vertices or values (a NaN is never returned
+            as a number).
+    """
+    V = np.asarray(vertices, dtype=float)
+    vals = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(V)):
+        raise GPISError("surface_average: the mesh vertices must be finite (NaN/inf found)")
+    areas = face_areas(V, faces)
     total = areas.sum()
     if len(areas) == 0 or total <= 0:
         raise GPISError("the mesh is empty: nothing has been touched yet, no surface to integrate")
-    vals = np.asarray(values, dtype=float)[np.asarray(faces)].mean(axis=1)
+    if vals.shape != (len(V),) or not np.all(np.isfinite(vals)):
+        raise GPISError(f"surface_average: values must be {len(V)} finite numbers, one per vertex")
+    vals = vals[np.asarray(faces)].mean(axis=1)
     return float((areas * vals).sum() / total)
 
 
@@ -291,10 +423,14 @@ def uncertainty_measure(state: GPISState, mesh: SurfaceMesh) -> float:
     left to :func:`surface_average` if the mesh came from this same state).
 
     Raises:
-        GPISError: for an empty mesh (nothing touched yet).
+        GPISError: for an empty mesh (nothing touched yet), or a mesh with non-finite vertices
+            or face indices outside its vertices (checked before any evaluation), or a variance
+            that is not finite at some vertex (a corrupted state).
     """
     if mesh.is_empty:
         raise GPISError("uncertainty_measure: the mesh is empty (nothing touched yet)")
+    geometry = mesh._replace(variance=None, normals=np.zeros_like(mesh.vertices))
+    check_mesh(geometry, "uncertainty_measure")
     var = evaluate_variance(compact(state), mesh.vertices)
     return surface_average(mesh.vertices, mesh.faces, var)
 
@@ -313,12 +449,28 @@ def _colors(values: np.ndarray | None, n: int) -> np.ndarray:
     return (255 * rgb).round().astype(np.uint8)
 
 
+def _finite_normals(normals: np.ndarray) -> np.ndarray:
+    """Normals with the undefined ones (non-finite) written as the zero vector."""
+    n = np.asarray(normals, dtype=float)
+    return np.where(np.isfinite(n).all(axis=1, keepdims=True), n, 0.0)
+
+
 def write_ply(path, mesh: SurfaceMesh) -> Path:
-    """Write an ASCII PLY with vertex normals, the variance as a float property and as colour."""
+    """Write an ASCII PLY with vertex normals, the variance as a float property and as colour.
+
+    The file is written atomically (a temporary file renamed over ``path``,
+    :func:`jaxgpis.io.atomic_write`): a failed write leaves ``path`` as it was. Undefined
+    (non-finite) normals are written as ``0 0 0``.
+
+    Raises:
+        GPISError: an empty mesh, or non-finite vertices or variance, or faces outside the
+            vertices (nothing is written).
+    """
     if mesh.is_empty:
         raise GPISError("write_ply: the mesh is empty")
-    path = Path(path)
+    check_mesh(mesh, "write_ply")
     V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    N = _finite_normals(mesh.normals)
     var = mesh.variance if mesh.variance is not None else np.zeros(len(V))
     col = _colors(mesh.variance, len(V))
     head = [
@@ -340,30 +492,44 @@ def write_ply(path, mesh: SurfaceMesh) -> Path:
         "property list uchar int vertex_indices",
         "end_header",
     ]
-    with path.open("w") as fh:
-        fh.write("\n".join(head) + "\n")
-        for p, nrm, q, c in zip(V, mesh.normals, var, col, strict=True):
-            fh.write(
-                f"{p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g} "
-                f"{q:.6g} {c[0]} {c[1]} {c[2]}\n"
-            )
-        for f in F:
-            fh.write(f"3 {f[0]} {f[1]} {f[2]}\n")
-    return path
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w") as fh:
+            fh.write("\n".join(head) + "\n")
+            for p, nrm, q, c in zip(V, N, var, col, strict=True):
+                fh.write(
+                    f"{p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g} "
+                    f"{q:.6g} {c[0]} {c[1]} {c[2]}\n"
+                )
+            for f in F:
+                fh.write(f"3 {f[0]} {f[1]} {f[2]}\n")
+
+    return atomic_write(path, write)
 
 
 def write_obj(path, mesh: SurfaceMesh) -> Path:
-    """Write an OBJ with per-vertex colour (the common ``v x y z r g b`` extension) and normals."""
+    """Write an OBJ with per-vertex colour (the common ``v x y z r g b`` extension) and normals.
+
+    Atomic and checked like :func:`write_ply` (undefined normals written as ``0 0 0``).
+
+    Raises:
+        GPISError: an empty mesh, or non-finite vertices or variance, or faces outside the
+            vertices (nothing is written).
+    """
     if mesh.is_empty:
         raise GPISError("write_obj: the mesh is empty")
-    path = Path(path)
+    check_mesh(mesh, "write_obj")
     col = _colors(mesh.variance, len(mesh.vertices)) / 255.0
-    with path.open("w") as fh:
-        fh.write("# jaxgpis GPIS surface; vertex colour = GP variance (blue low, red high)\n")
-        for p, c in zip(mesh.vertices, col, strict=True):
-            fh.write(f"v {p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {c[0]:.4f} {c[1]:.4f} {c[2]:.4f}\n")
-        for nrm in mesh.normals:
-            fh.write(f"vn {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g}\n")
-        for f in np.asarray(mesh.faces) + 1:
-            fh.write(f"f {f[0]}//{f[0]} {f[1]}//{f[1]} {f[2]}//{f[2]}\n")
-    return path
+    N = _finite_normals(mesh.normals)
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w") as fh:
+            fh.write("# jaxgpis GPIS surface; vertex colour = GP variance (blue low, red high)\n")
+            for p, c in zip(mesh.vertices, col, strict=True):
+                fh.write(f"v {p[0]:.6g} {p[1]:.6g} {p[2]:.6g} {c[0]:.4f} {c[1]:.4f} {c[2]:.4f}\n")
+            for nrm in N:
+                fh.write(f"vn {nrm[0]:.5g} {nrm[1]:.5g} {nrm[2]:.5g}\n")
+            for f in np.asarray(mesh.faces) + 1:
+                fh.write(f"f {f[0]}//{f[0]} {f[1]}//{f[1]} {f[2]}//{f[2]}\n")
+
+    return atomic_write(path, write)

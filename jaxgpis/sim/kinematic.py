@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -47,7 +48,9 @@ from jaxgpis.sim.explore_config import (  # noqa: F401  (public names of this mo
     STRATEGIES,
     ExploreConfig,
     ExploreResult,
+    ModelSpec,
     model_params,
+    model_spec,
 )
 from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module since round 1)
     GreedyRun,
@@ -56,8 +59,18 @@ from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module sinc
     ray_cast,
     slide_step,
 )
-from jaxgpis.strategies import policies
+from jaxgpis.strategies import coverage, policies
 from jaxgpis.strategies.policies import Observation, Plan, PlanKind, Policy
+
+FLOAT32_RESOLUTION_RATIO = 0.25
+"""In float32, :func:`explore` refuses an object whose coordinates are resolved more coarsely
+than ``FLOAT32_RESOLUTION_RATIO * spacing``: the rule is ``eps32 * max|x| > 0.25 * spacing``
+over the workspace bounds (``eps32 = 1.19e-7``), i.e. farther than about 21 km from the origin
+at the default 1 cm spacing. Measured on the paper's box (greedy, 1 m,
+``benchmarks/results/float32_offset.json``): at 10 km (``eps32 |x| = 0.12 spacing``) the
+Hausdorff error is that of a run at the origin (0.27 m against 0.22-0.28 m from 0 to 1 km); at
+100 km (1.2 spacing) the run did not finish in 900 s; at 1000 km (12 spacing) it ends "ok" with
+0.69 m. Enable float64 or move the world frame near the object."""
 
 _MAX_WAYPOINTS = 512
 _MAX_IDLE_PLANS = 3  # plans in a row without travel before a run gives up ("stalled")
@@ -75,6 +88,10 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
         return policies.GreedyGlobal(
             acquisition, cfg.retarget_ratio, cfg.retarget_distance, cfg.plan_resolution
         )
+    if strategy == "coverage":
+        return coverage.CoveragePolicy(
+            acquisition, cfg.t_star, cfg.min_horizon, cfg.plan_resolution, cfg.spacing
+        )
     if strategy == "random_probe":
         return policies.RandomProbe()
     if strategy == "active_probe":
@@ -83,7 +100,7 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
 
 
 _add_jit = jax.jit(gpis.add)
-_contact_jit = jax.jit(ideal.observe_contact, static_argnums=(1, 3, 4))
+_contact_jit = jax.jit(ideal.observe_contact, static_argnums=(1, 3, 4, 5))
 
 
 class Recorder:
@@ -130,6 +147,8 @@ class Recorder:
         values = (travel, int(run.state.n), U, H, C, A)
         for k, v in zip(self.hist, values, strict=True):
             self.hist[k].append(v)
+        if run.on_checkpoint is not None:
+            run.on_checkpoint(dict(zip(self.hist, values, strict=True)))
         if run.progress:
             print(
                 f"  [{run.strategy:>13}] travel {travel:5.2f}/{run.budget:.2f} m  "
@@ -145,9 +164,10 @@ class Run:
     """The idealised world of one run: the true shape, the data, the probe, travel, sensing and
     the model events (prior re-fits); :func:`drive` executes a policy's plans in it."""
 
-    def __init__(self, shape, strategy, params, cfg, budget, seed, progress):
+    def __init__(self, shape, strategy, params, cfg, budget, seed, progress, on_checkpoint=None):
         self.shape, self.strategy, self.cfg, self.budget = shape, strategy, cfg, budget
         self.params, self.progress, self.seed = params, progress, seed
+        self.on_checkpoint = on_checkpoint
         self.rng = np.random.default_rng(seed)
         self.bounds = shape.bounds(margin=cfg.margin)
         rows = cfg.rows_per_contact
@@ -165,21 +185,27 @@ class Run:
                 f"{MAX_ROWS}: lower budget or raise spacing"
             )
         dtype = jnp.result_type(float)
+        check_float32_resolution(self.bounds, cfg.spacing, dtype)
         self.state = gpis.init(params, self.capacity, 3, dtype, gradients=cfg.normals != "none")
         self.path: list[np.ndarray] = []
         self.contact: list[bool] = []
         self.touches: list[np.ndarray] = []
-        self.next_refit = 0.0 if cfg.model == "prior" else math.inf
+        self.next_refit = 0.0 if cfg.spec.prior else math.inf
         self.t0 = time.perf_counter()
 
     # -- data ---------------------------------------------------------------------------------
-    def add_points(self, X, y):
+    def add_points(self, X, y, free: bool = True):
+        """Add samples; a contact (``y = 0``) is observed by the sensor (its normal and, with
+        ``free``, the model's free space along it: :func:`jaxgpis.sim.ideal.observe_contact`)."""
         X = jnp.asarray(np.asarray(X), self.state.dtype)
         y = jnp.asarray(np.asarray(y), self.state.dtype)
         cfg = self.cfg
+        rows = cfg.free_rows if free else ()
         for i in range(len(X)):
-            if float(y[i]) == 0.0 and cfg.normals != "none":
-                s = _contact_jit(self.state, self.shape, X[i], cfg.normals, cfg.normal_magnitude)
+            if float(y[i]) == 0.0 and (cfg.normals != "none" or rows):
+                s = _contact_jit(
+                    self.state, self.shape, X[i], cfg.normals, cfg.normal_magnitude, rows
+                )
             else:
                 s = _add_jit(self.state, X[i], y[i])
             if int(s.status) == gpis.Status.OK:
@@ -210,9 +236,10 @@ class Run:
         prior = _fit_prior_jit(
             jnp.asarray(Xp, dtype), jnp.asarray(mask), jnp.asarray(Fp, dtype), jnp.asarray(fmask)
         )
-        if self.state.prior is None:
-            if float(prior.weight) == 0.0:
-                return  # the fit failed: stay with the paper's model for now
+        spec = cfg.spec
+        if float(prior.weight) == 0.0 and self.state.prior is None:
+            return  # the fit failed: stay with the model before the prior for now
+        if self.state.prior is None and spec.start_params != spec.params:
             # the first prior: switch from the paper's GP to the residual GP (one
             # refactorisation of the n rows so far; every later fit is one forward solve)
             X, y = gpis.valid_data(self.state)
@@ -255,7 +282,9 @@ class Run:
             n_max=n_free,
         )
         free = np.asarray(free)[np.asarray(ok)]
-        self.add_points(free, np.ones(len(free)))
+        # distance-valued models label them by the distance along the ray to the contact
+        dist = np.linalg.norm(free - np.asarray(contact)[None], axis=1) if bool(hit) else 1e3
+        self.add_points(free, cfg.free_value(np.broadcast_to(dist, (len(free),))))
         self.log(free, False)
         if not bool(hit):  # the probe went all the way and found free space only
             return None
@@ -269,7 +298,12 @@ class Run:
         """Execute a GREEDY or PATH plan until ``travel >= until`` (or the plan is done)."""
         cfg = self.cfg
         dtype = self.state.dtype
-        kw = dict(shape=self.shape, normals=cfg.normals, magnitude=cfg.normal_magnitude)
+        kw = dict(
+            shape=self.shape,
+            normals=cfg.normals,
+            magnitude=cfg.normal_magnitude,
+            free=cfg.free_rows,
+        )
         togo = until - float(slide.travel)
         if plan.kind == PlanKind.GREEDY:
             steps = _bucket(int(math.ceil(togo / cfg.spacing * 4)) + 8)
@@ -318,8 +352,9 @@ class Run:
         offsets = np.linspace(cfg.approach_length, cfg.free_min_distance, n_free)
         free = target[None] + offsets[:, None] * n_true[None]
         travel += float(np.linalg.norm(target - p)) + cfg.lift_cost
-        self.add_points(free, np.ones(len(free)))
-        self.add_points(target[None], [0.0])
+        self.add_points(free, cfg.free_value(offsets))
+        # the touch's own approach along the normal is its free space
+        self.add_points(target[None], [0.0], free=False)
         self.touches.append(target)
         self.log(free, False)
         self.log([target], True)
@@ -344,6 +379,23 @@ class Run:
             seconds=time.perf_counter() - self.t0,
             message=message,
             normal_error=h["normal_error"],
+        )
+
+
+def check_float32_resolution(bounds: np.ndarray, spacing: float, dtype) -> None:
+    """Refuse a float32 run whose coordinates are too coarse for the spacing (see
+    :data:`FLOAT32_RESOLUTION_RATIO`)."""
+    if jnp.dtype(dtype) != jnp.float32:
+        return
+    far = float(np.abs(bounds).max())
+    resolution = float(jnp.finfo(jnp.float32).eps) * far
+    if resolution > FLOAT32_RESOLUTION_RATIO * spacing:
+        raise ValueError(
+            f"explore: in float32 the coordinates of this workspace (up to {far:.3g} m from the "
+            f"origin) are resolved to {resolution:.3g} m, coarser than "
+            f"{FLOAT32_RESOLUTION_RATIO:g} * spacing = {FLOAT32_RESOLUTION_RATIO * spacing:.3g} m: "
+            "enable float64 (jax.config.update('jax_enable_x64', True)), place the object "
+            "nearer the origin, or raise spacing"
         )
 
 
@@ -431,6 +483,7 @@ def explore(
     config: ExploreConfig | None = None,
     acquisition: Acquisition = variance,
     progress: bool = False,
+    on_checkpoint: Callable[[dict], None] | None = None,
     **overrides,
 ) -> ExploreResult:
     """Explore ``shape`` with one strategy until ``budget`` metres of travel are spent.
@@ -446,10 +499,19 @@ def explore(
         acquisition: ``a(state, x)`` for greedy/global (variance by default; e.g.
             :func:`jaxgpis.acquisition.normal_finding`).
         progress: print a line per checkpoint.
+        on_checkpoint: ``f(row)`` called at every checkpoint as it is recorded, with ``row`` a
+            dict of the histories' new entries (``travel``, ``n_points``, ``uncertainty``,
+            ``hausdorff``, ``chamfer``, ``normal_error``): e.g. to log a long run to disk as it
+            goes. An observer: it never changes the run.
 
     Returns:
         An :class:`ExploreResult`; ``status == "no_contact"`` (with empty histories and a message)
         if the start ray never meets the object.
+
+    Raises:
+        ValueError: bad settings (naming the field), a run beyond ``MAX_ROWS``, a start point
+            inside the object, or a float32 run too far from the origin
+            (:data:`FLOAT32_RESOLUTION_RATIO`), all before the exploration starts.
     """
     if isinstance(strategy, str) and strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; use one of {STRATEGIES}")
@@ -457,7 +519,7 @@ def explore(
         raise ValueError(f"budget must be a positive number of metres, got {budget}")
     cfg = dataclasses.replace(config or ExploreConfig(), **overrides)
     # the prior model starts as the paper's GPIS and switches at its first prior fit
-    params = params or model_params("paper")
+    params = params or cfg.spec.start_params
     policy = make_policy(strategy, cfg, acquisition) if isinstance(strategy, str) else strategy
     name = getattr(policy, "name", type(policy).__name__)
     seed = (
@@ -465,7 +527,7 @@ def explore(
         if isinstance(key, int)
         else (0 if key is None else int(jax.random.randint(key, (), 0, 2**31 - 1)))
     )
-    run = Run(shape, name, params, cfg, float(budget), seed, progress)
+    run = Run(shape, name, params, cfg, float(budget), seed, progress, on_checkpoint)
     p = run.approach()
     if p is None:
         return run.result(
@@ -473,7 +535,7 @@ def explore(
             "no_contact",
             "the start ray along start_direction never meets the object: no contact within reach",
         )
-    if cfg.model == "prior":
+    if cfg.spec.prior:
         run.refit_prior(0.0)
     rec = Recorder(run)
     rec.record(0.0)
