@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 import jaxgpis as gp  # noqa: E402
 import jaxgpis.gpis.factor as _factor  # noqa: E402
 import jaxgpis.gpis.update as _update  # noqa: E402
+from jaxgpis.io import atomic_write  # noqa: E402
 
 TOLERANCES = {
     "eps^(2/3)": lambda dt: float(jnp.finfo(dt).eps) ** (2.0 / 3.0),
@@ -150,10 +151,7 @@ def main(argv=None):
         trials=rows,
     )
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    tmp = args.out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(out, f, indent=1)
-    os.replace(tmp, args.out)
+    atomic_write(args.out, json.dumps(out, indent=1))
     return 0
 
 
