@@ -70,13 +70,16 @@ SHAPES = {
 )  # the grid mesh shares the guard of Shape._sdf_world; its grid build takes seconds
 def test_sdf_and_normal_of_a_nan_point_are_nan(name):
     s = SHAPES[name]()
+    # the guard (Shape._sdf_world) does not depend on the dtype: float32 on the cheap shapes
+    dtypes = (np.float32, np.float64) if name in ("box", "sphere", "cylinder", "torus") else ()
+    dtypes = dtypes or (np.float64,)
 
     @jax.jit
-    def both(X32, X64):  # one compilation per shape covers both dtypes
-        return [(jax.vmap(s.sdf)(X), jax.vmap(s.normal)(X)) for X in (X32, X64)]
+    def both(*Xs):  # one compilation per shape covers the dtypes
+        return [(jax.vmap(s.sdf)(X), jax.vmap(s.normal)(X)) for X in Xs]
 
     X = np.array([[NAN, 0.1, 0.0], [0.0, NAN, NAN], [0.02, 0.01, 0.5]])
-    for dt, (d, n) in zip((np.float32, np.float64), both(X.astype(np.float32), X), strict=True):
+    for dt, (d, n) in zip(dtypes, both(*(X.astype(dt) for dt in dtypes)), strict=True):
         d, n = np.asarray(d), np.asarray(n)
         assert d.dtype == dt and np.all(np.isnan(d[:2])) and np.all(np.isnan(n[:2])), (d, n)
         assert np.isfinite(d[2]) and d[2] > 0 and abs(np.linalg.norm(n[2]) - 1) < 1e-3
@@ -435,18 +438,11 @@ def test_run_log_readers_raise_file_format_error(tmp_path):
     assert cp["kind"] == "checkpoint" and experiments.finished_runs([cp], tmp_path) == {}
 
 
-def test_benchmark_shapes_refuses_a_garbage_run_log(tmp_path):
+def test_benchmark_shapes_refuses_a_garbage_run_log(tmp_path, capsys):
     (tmp_path / "t_runs.jsonl").write_text('{"object": "box"}\n[garbage\n')
-    p = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "shapes.py"), "--results", str(tmp_path)]
-        + ["--tag", "t", "--resume", "--summarise-only"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
-        env=_env(),
-    )
-    assert p.returncode == 2 and "t_runs.jsonl" in p.stderr and "Traceback" not in p.stderr
+    with pytest.raises(SystemExit) as e:
+        _bench_module().main(["--results", str(tmp_path), "--tag", "t", "--resume"])
+    assert e.value.code == 2 and "t_runs.jsonl, line 2" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------------------------
