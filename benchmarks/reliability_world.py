@@ -568,7 +568,8 @@ def files_audit_plain_writes():
                 continue
             for i, line in enumerate(f.read_text().splitlines(), 1):
                 code = line.split("#")[0]
-                if pat.search(code) and "atomic_write" not in code and "lambda tmp" not in code:
+                # atomic_write's callbacks write the temporary file (``lambda tmp``, ``tmp.open``)
+                if pat.search(code) and "atomic_write" not in code and "tmp" not in code:
                     bad.append(f"{f.relative_to(ROOT)}:{i}: {line.strip()}")
     return not bad, "; ".join(bad) or "none"
 
@@ -821,9 +822,15 @@ def main(argv=None) -> int:
         r |= {"case": n, "group": CASES[n][0], "seconds": round(time.perf_counter() - t, 1)}
         results.append(r)
         print(f"{'held    ' if r['held'] else 'NOT HELD'} {n:55s} {r['detail'][:150]}", flush=True)
+    if args.only and args.out.exists():  # merge the rerun cases into the full results
+        from jaxgpis.io import read_json
+
+        rerun = {r["case"]: r for r in results}
+        old = read_json(args.out)["results"]
+        results = [rerun.pop(r["case"], r) for r in old] + list(rerun.values())
     held = sum(r["held"] for r in results)
     print(f"{held} of {len(results)} cases held")
-    if not args.only:
+    if not args.only or args.out.exists():
         import platform
 
         payload = {
