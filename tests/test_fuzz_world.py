@@ -192,7 +192,7 @@ def test_mesh_repair_fixes_what_it_documents_and_refuses_the_rest():
         shapes.Mesh(V, F)
     m = shapes.Mesh.repaired(V, F)
     assert m.volume == pytest.approx(0.2**3, rel=1e-12) and len(m.vertices) == 8
-    assert float(m.sdf(jnp.array([0.1, 0.1, 0.1]))) == pytest.approx(-0.1)
+    assert m.is_convex  # every face outward again
     with pytest.raises(ValueError, match="even after repair"):
         shapes.Mesh.repaired(*_flat())
 
