@@ -23,7 +23,8 @@ What it measures (float64 states, JAX x64 on, ``OPENBLAS_NUM_THREADS=1``):
   (``variance_tol=2e-7``, float64 geometry) and the planner's settings; the variance error of
   each against the exact one. Target: 1.5 s.
 * **closed loop** (not with ``--skip-loop``): ``explore(Box(), GlobalPolicy())`` with the paper's
-  planner and the fast one, 1 m, seeds 0 and 1: U and Hausdorff at 0.5 and 1 m.
+  planner and the fast one, 1 m, seed 0 (the global path does not depend on the seed): U and
+  Hausdorff at 0.5 and 1 m, and the largest distance between the two runs' sample positions.
 
 Each timing: the first call apart (it compiles the jitted kernels), then the median of the
 repeats, wall-clock and process CPU time (the CPU time is what a loaded shared machine inflates
@@ -238,9 +239,11 @@ def paper_planner():
         surface.planning_mesh, policies.global_path = saved
 
 
-def closed_loop(bench: Bench, seeds=(0, 1), budget: float = 1.0) -> list[dict]:
+def closed_loop(bench: Bench, seeds=(0,), budget: float = 1.0) -> list[dict]:
+    """The global strategy's path does not depend on the seed (it only draws metric samples)."""
     rows = []
     for seed in seeds:
+        paths = {}
         for name in ("paper", "fast"):
             bench.progress(f"closed loop: global on the box, {budget} m, seed {seed}, {name}")
             ctx = paper_planner() if name == "paper" else contextlib.nullcontext()
@@ -262,9 +265,16 @@ def closed_loop(bench: Bench, seeds=(0, 1), budget: float = 1.0) -> list[dict]:
                     "n_points": r.n_points,
                     "seconds": r.seconds,
                     "status": r.status,
+                    "samples": len(r.path),
                 }
             )
+            paths[name] = np.asarray(r.path)
             bench.check_load(f"loop {name} {seed}")
+        a, b = paths["paper"], paths["fast"]
+        k = min(len(a), len(b))
+        rows[-1]["path_max_deviation_from_paper_m"] = float(
+            np.linalg.norm(a[:k] - b[:k], axis=1).max()
+        )
     return rows
 
 
@@ -334,6 +344,8 @@ def main(argv=None) -> int:
                 "U 0.5 m": float(r["uncertainty"][1]),
                 "U 1 m": float(r["uncertainty"][-1]),
                 "Hausdorff 1 m": float(r["hausdorff_m"][-1]),
+                "samples": r["samples"],
+                "path deviation": r.get("path_max_deviation_from_paper_m"),
                 "seconds": round(r["seconds"], 1),
             }
             for r in results["closed_loop"]
@@ -345,12 +357,30 @@ def main(argv=None) -> int:
     }
     if "mesh5000" in results:
         checks["mesh5000_variance_s"] = results["mesh5000"]["lowrank"]["timing"]["median_s"]
+    # the same targets in process CPU time (what a loaded machine inflates least; the solves
+    # and block evaluations run on 2 threads, so an idle 2-core machine's wall time is lower)
+    cpu = {
+        "replan32_s": results["replan"][0]["fast"]["timing"]["median_cpu_s"],
+        "replan64_s": results["replan"][1]["fast"]["timing"]["median_cpu_s"],
+    }
+    if "mesh5000" in results:
+        cpu["mesh5000_variance_s"] = results["mesh5000"]["lowrank"]["timing"]["median_cpu_s"]
     results["targets"] = {
-        k: {"value_s": v, "target_s": TARGETS[k], "verdict": verdict(v, TARGETS[k])}
+        k: {
+            "value_s": v,
+            "target_s": TARGETS[k],
+            "verdict": verdict(v, TARGETS[k]),
+            "cpu_s": cpu[k],
+            "verdict_cpu": verdict(cpu[k], TARGETS[k]),
+        }
         for k, v in checks.items()
     }
+    la = bench.check_load("targets")
     for k, v in results["targets"].items():
-        print(f"{k}: {fmt_seconds(v['value_s'])} (target {v['target_s']} s) {v['verdict']}")
+        print(
+            f"{k}: {fmt_seconds(v['value_s'])} wall {v['verdict']}, {fmt_seconds(v['cpu_s'])} "
+            f"CPU {v['verdict_cpu']} (target {v['target_s']} s; load average {la[0]})"
+        )
     bench.finish(results, args.out)
     return 0
 

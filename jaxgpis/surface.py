@@ -33,7 +33,16 @@ from jaxgpis.priors import prior_mean
 
 # Query points per compiled evaluation. Measured for the mean on a 128^3 grid at n = 1000
 # (float64, 2 cores): 1.4 s with chunks of ~1k points, 3.6-4 s with 4k-64k (out of cache).
+# The (cap, chunk) intermediates are what must stay small: at cap 5120 chunks of 256 are 2x
+# faster than 1024 (mean and normals), at cap 2048 512-1024 are equal (see _chunk).
 _CHUNK = 1024
+
+
+def _chunk(chunk: int | None, cap: int) -> int:
+    if chunk is not None:
+        return int(chunk)
+    c = 2 ** int(np.floor(np.log2(max(2**21 // max(cap, 1), 1))))
+    return int(min(_CHUNK, max(256, c)))
 
 
 class SurfaceMesh(NamedTuple):
@@ -111,8 +120,10 @@ def compact(state: GPISState, multiple: int = 128) -> GPISState:
     return blocks.shrink(state, multiple)
 
 
-def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.ndarray:
+def evaluate_mean(state: GPISState, points, chunk: int | None = None, b=None) -> np.ndarray:
     """Mean at many points in bounded memory (``chunk`` points per call). ``(m, d) -> (m,)``.
+
+    ``chunk``: None chooses it by capacity (256-1024).
 
     ``b``: precomputed :func:`~jaxgpis.gpis.weights` (computed here when None).
     """
@@ -120,7 +131,7 @@ def evaluate_mean(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.n
     if len(pts) == 0:
         return np.zeros((0,), state.dtype)
     b = _weights_jit(state) if b is None else b
-    return blocks.block_map(lambda P: _mean_chunk(state, b, P), pts, chunk)
+    return blocks.block_map(lambda P: _mean_chunk(state, b, P), pts, _chunk(chunk, state.capacity))
 
 
 def evaluate_variance(
@@ -149,13 +160,15 @@ def evaluate_variance(
     return blocks.variance_exact(ev, pts.astype(ev.dtype), chunk).astype(state.dtype)
 
 
-def evaluate_normals(state: GPISState, points, chunk: int = _CHUNK, b=None) -> np.ndarray:
-    """Unit GP normals (eq. 5) at many points. ``(m, d) -> (m, d)``."""
+def evaluate_normals(state: GPISState, points, chunk: int | None = None, b=None) -> np.ndarray:
+    """Unit GP normals (eq. 5) at many points. ``(m, d) -> (m, d)`` (``chunk`` as for the mean)."""
     pts = np.asarray(points, dtype=state.dtype)
     if len(pts) == 0:
         return np.zeros((0, state.dim), state.dtype)
     b = _weights_jit(state) if b is None else b
-    return blocks.block_map(lambda P: _normal_chunk(state, b, P), pts, chunk)
+    return blocks.block_map(
+        lambda P: _normal_chunk(state, b, P), pts, _chunk(chunk, state.capacity)
+    )
 
 
 def _grid_axes(bounds: np.ndarray, res: int, dtype) -> list[np.ndarray]:
