@@ -167,9 +167,16 @@ def _workers() -> int:
     return max(1, min(4, cores))
 
 
-@functools.lru_cache(maxsize=1)
+_POOL: dict[int, ThreadPoolExecutor] = {}
+
+
 def _pool() -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=_workers(), thread_name_prefix="jaxgpis-blocks")
+    """The block evaluators' thread pool, one per process (a forked child makes its own)."""
+    pid = os.getpid()
+    if pid not in _POOL:
+        _POOL.clear()
+        _POOL[pid] = ThreadPoolExecutor(max_workers=_workers(), thread_name_prefix="jaxgpis-blocks")
+    return _POOL[pid]
 
 
 def lower_factor(state: GPISState) -> np.ndarray:

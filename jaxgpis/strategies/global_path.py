@@ -9,8 +9,9 @@ The line integral takes ``a`` linear along each edge between its two vertex valu
 that interpolant: ``|e| log(a_j / a_i) / (a_j - a_i)``), so a plan needs the acquisition at the
 vertices only. The paper's Simpson rule with a midpoint evaluation per edge (``midpoints=True``)
 costs three times as many evaluations (a mesh has about 3 edges per vertex) for the same plan:
-on the box at n = 2000 (planning mesh 32) the vertex-only path's Simpson cost is within 0.5 % of
-the Simpson optimum, with the same target (``benchmarks/planning.py``).
+on the box at n = 2000 (planning meshes of 32 and 64 cells) both plans reach the same target and
+their warped lengths ``int 1/V ds`` (exact variance along the polylines) agree within 0.01 %;
+a 1 m closed-loop global run has the same U and Hausdorff (``benchmarks/planning.py``).
 """
 
 from __future__ import annotations
