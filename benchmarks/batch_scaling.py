@@ -12,7 +12,11 @@ Measured in one process, interleaved (the machine is shared; ratios within one r
 * the bytes per run of the loop's carry (``mjx.Data`` + GPIS + controller state) and of the
   recorded history, against the cache sizes of this CPU (``/sys/devices/system/cpu``).
 
-Writes ``benchmarks/results/batch_scaling.json``.
+Writes ``benchmarks/results/batch_scaling.json``. For the thread-pool question run it again on one
+core with one XLA thread::
+
+    XLA_FLAGS="--xla_cpu_multi_thread_eigen=false" taskset -c 0 \
+        python benchmarks/batch_scaling.py --out batch_scaling_1core.json
 
     python benchmarks/batch_scaling.py [--duration 2.0] [--reps 2]
 """
@@ -55,6 +59,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--out", default="batch_scaling.json", help="file name under results/")
     args = ap.parse_args()
     from mujoco import mjx
 
@@ -65,7 +70,14 @@ def main() -> None:
 
     scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
     base = RolloutConfig(duration=args.duration)
-    bench = Bench("batch_scaling", duration=args.duration, reps=args.reps, caches=cache_sizes())
+    bench = Bench(
+        "batch_scaling",
+        duration=args.duration,
+        reps=args.reps,
+        caches=cache_sizes(),
+        xla_flags=os.environ.get("XLA_FLAGS", ""),
+        cpu_affinity=sorted(os.sched_getaffinity(0)),
+    )
     n_steps = int(round(args.duration / scene.mj_model.opt.timestep))
 
     def configs(b):
@@ -156,7 +168,7 @@ def main() -> None:
     res["loads"] = loads
     print_table(rows, list(rows[0]), title="per-run time against batch and chunking")
     bench.progress(f"mjx.step alone: {res['mjx_step_only']}; bytes/run: {res['bytes_per_run']}")
-    bench.finish(res, Path(__file__).parent / "results" / "batch_scaling.json")
+    bench.finish(res, Path(__file__).parent / "results" / args.out)
 
 
 if __name__ == "__main__":

@@ -1,11 +1,16 @@
 """The 7-joint arm with the ball end-effector in the closed loop (paper sec. VII-B, in simulation):
-forward kinematics against MuJoCo, and a short exploration of the salad bowl on C MuJoCo that must
-respect the joint limits and the height restriction of eq. 32.
+forward kinematics against MuJoCo, and the paper's robot experiment right way up: the arm explores
+the upright salad bowl (30 cm x 9 cm, 6 mm wall) on C MuJoCo, restricted above ``z_limit`` by the
+height potential of eq. 32, keeping contact >= 90 % of the time after the first touch, within the
+joint limits and with the stick pointing down; slow: the same run in MJX, and the two-step normal
+finding of sec. VII-B.2 (n_d1 = (0, -1, 0.1), then n_d2 = (0, 1, 0.1)) against the shortest path
+on the true surface.
 
-The bowl stands upside down (a convex dome, as the paper's setup assumes "mainly convex
-objects"), the arm starts 3 cm above its top and approaches straight down; ``z_limit`` cuts the
-dome 2 cm below its top, so the restriction is active within a few seconds of sliding. Every
-geometric number is taken from ``shape.bounds()``, none from the bowl's profile.
+Setup (``arm_config``): the controller uses the sensed contact normal (the GPIS normal cannot
+resolve the lip), the approach slows down to 1 cm/s near the bowl's bounding box. The arm starts
+beside the bowl (home 20 cm from its axis on +x, the ball 1.5 cm below the rim) and approaches
+horizontally; ``z_limit`` is 2 cm below the rim. Every geometric number comes from
+``shape.bounds()``.
 """
 
 import dataclasses
@@ -23,35 +28,32 @@ from jaxgpis.sim.physics.config import arm_config
 from jaxgpis.sim.physics.core import robot_of
 from jaxgpis.sim.physics.scene import make_scene
 
-DURATION = 8.0  # simulated seconds: ~0.7 s approach, then ~7 s of sliding
-Z_BELOW_TOP = 0.02  # z_limit this far below the dome's top [m]
+DURATION = 8.0  # simulated seconds: ~2.2 s approach, then ~6 s of sliding
+Z_BELOW_TOP = 0.02  # z_limit this far below the rim [m]
 TIP_MARGIN = 0.01  # the potential is soft (eq. 32, c = 100): the tip may dip this far below
 JOINT_TOL = 0.01  # rad; MuJoCo's joint limits are soft constraints
-
-
-def _dome():
-    flip = np.diag([1.0, -1.0, -1.0])  # rotation by pi about x: the bowl upside down
-    return shapes.Bowl(rotation=flip)
+HOME = dict(arm_home_height=-0.015, arm_home_offset=(0.2, 0.0))  # beside the bowl, below the rim
+START = (-1.0, 0.0, 0.0)  # horizontal approach towards the bowl's axis
 
 
 @pytest.fixture(scope="module")
-def dome_scene():
-    return make_scene(_dome(), "arm", arm_home_height=0.03)
+def bowl_scene():
+    return make_scene(shapes.Bowl(), "arm", **HOME)
 
 
 @pytest.fixture(scope="module")
-def runs(dome_scene):
-    top = float(dome_scene.shape.bounds()[1][2])
+def runs(bowl_scene):
+    top = float(bowl_scene.shape.bounds()[1][2])
     z_limit = top - Z_BELOW_TOP
-    cfg = arm_config(dome_scene, z_limit=z_limit, duration=DURATION)
+    cfg = arm_config(bowl_scene, z_limit=z_limit, duration=DURATION, start_direction=START)
     free = dataclasses.replace(cfg, z_limit=float("-inf"))
-    limited = rollout_c(dome_scene, cfg, jax.random.key(0))
-    unlimited = rollout_c(dome_scene, free, jax.random.key(0))
+    limited = rollout_c(bowl_scene, cfg, jax.random.key(0))
+    unlimited = rollout_c(bowl_scene, free, jax.random.key(0))
     return z_limit, limited, unlimited
 
 
-def test_forward_kinematics_matches_mujoco(dome_scene):
-    sc = dome_scene
+def test_forward_kinematics_matches_mujoco(bowl_scene):
+    sc = bowl_scene
     kin = arm.arm_kinematics(sc)
     m, d = sc.mj_model, mujoco.MjData(sc.mj_model)
     jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
@@ -82,19 +84,26 @@ def test_forward_kinematics_matches_mujoco(dome_scene):
     np.testing.assert_allclose(jac(q0) @ jax.jit(robot.task_to_joint)(q0, v), v, atol=1e-9)
 
 
-def test_arm_respects_joint_limits_and_z_limit(dome_scene, runs):
+def test_arm_explores_the_upright_bowl(bowl_scene, runs):
     z_limit, r, free = runs
-    sc, m = dome_scene, dome_scene.mj_model
-    # it really explores: contact from ~0.7 s on, kept while sliding, points recorded
-    assert r.status_name() == "ok" and r.first_contact_time < 1.5
-    assert r.contact_fraction > 0.8
+    sc, m = bowl_scene, bowl_scene.mj_model
+    # it really explores: contact from ~2.2 s on, kept >= 90 % of the time while sliding over
+    # the lip and the walls (measured 99.7 %), points recorded
+    assert r.status_name() == "ok" and r.first_contact_time < 3.0
+    assert r.contact_fraction >= 0.9
+    k0 = int(np.ceil(r.first_contact_time / 0.01))
+    assert r.in_contact[k0:].mean() >= 0.9
+    # the first contact within 2 f_max (measured 1.8-1.9 f_max: the chatter of the sliding that
+    # starts at the next 5 Hz tick; the impact itself ~1.5 f_max)
+    assert r.impact_force <= 2 * 3.0
     n = int(r.gp.n)
     X, y = np.asarray(r.gp.X[:n]), np.asarray(r.gp.y[:n])
     assert (y == 0).sum() >= 20 and (y == 1).sum() >= 3
-    assert r.travel[-1] > 0.1
-    # recorded contacts lie on the true surface (tip centre minus radius along the normal)
+    assert r.travel[-1] > 0.08
+    # recorded contacts lie on the true surface (tip centre minus radius along the normal);
+    # the MuJoCo bowl is thin boxes, whose edges stand in for the 3 mm-radius rounded lip
     sdf = np.asarray(sc.shape.sdf_batch(X[y == 0]))
-    assert np.abs(sdf).max() < 4e-3
+    assert np.abs(sdf).max() < 5e-3
     # joint limits: every recorded joint position within the model's ranges (soft limits: tol)
     lo, hi = m.jnt_range[m.dof_jntid[sc.dof_adr]].T
     np.testing.assert_array_equal(lo, sc.q_min)
@@ -105,59 +114,60 @@ def test_arm_respects_joint_limits_and_z_limit(dome_scene, runs):
     assert np.degrees(np.arccos(-stick[:, 2])).max() < 10.0
     # height restriction (eq. 32): after the first contact the tip, the estimated surface point
     # the strategy works at, and the recorded contacts stay above z_limit (minus the margin)
-    k0 = int(np.ceil(r.first_contact_time / 0.01))
     j0 = int(np.flatnonzero(r.sensed)[0])
     assert r.tip[k0:, 2].min() > z_limit - TIP_MARGIN
     assert r.query[j0:, 2].min() > z_limit - 1.5 * TIP_MARGIN
     assert X[y == 0, 2].min() > z_limit - 1.5 * TIP_MARGIN
-    # ... and the restriction is active: the tip reaches the boundary, and the same run without
-    # the potential slides far below it
+    # ... and the restriction is active: the tip reaches the boundary (measured 4 mm below it),
+    # and the same run without the potential slides far below it (measured 2.3 cm below)
     assert r.tip[k0:, 2].min() < z_limit + 0.005
-    assert free.status_name() == "ok" and free.contact_fraction > 0.8
-    assert free.tip[k0:, 2].min() < z_limit - 3 * TIP_MARGIN
+    assert free.status_name() == "ok" and free.contact_fraction >= 0.9
+    assert free.tip[k0:, 2].min() < z_limit - 2 * TIP_MARGIN
 
 
 @pytest.mark.slow
-def test_normal_finding_reaches_the_desired_normal(dome_scene):
-    # paper sec. VI-C / VII-B.2: greedy with the normal-finding acquisition (eq. 30) slides to
-    # where the surface normal is n_d, without a complete model; here n_d is 30 deg off vertical
-    n_d = np.array([0.5, 0.0, np.sqrt(0.75)])
-    top = float(dome_scene.shape.bounds()[1][2])
+def test_two_step_normal_finding_on_the_upright_bowl(bowl_scene):
+    # paper sec. VII-B.2: greedy with the normal-finding acquisition (eq. 30) for n_d1, then, once
+    # a(x) > 0.95 under the model, for n_d2; the travel of each step against the shortest path on
+    # the true surface (above the height restriction) between the same points; the paper:
+    # "approximately the shortest path". benchmarks/arm_bowl.py records the numbers.
+    from jaxgpis.sim.physics.normal_steps import find_normals, surface_geodesic
+
+    top = float(bowl_scene.shape.bounds()[1][2])
+    z_limit = top - 0.03
     cfg = arm_config(
-        dome_scene,
-        z_limit=top - 0.04,
-        duration=DURATION,
+        bowl_scene,
+        z_limit=z_limit,
+        explore_time=60.0,
+        start_direction=START,
         acquisition="normal",
-        n_desired=tuple(n_d),
     )
-    r = rollout_c(dome_scene, cfg, jax.random.key(0))
-    assert r.status_name() == "ok" and r.contact_fraction > 0.8
-    late = r.query[-10:]  # the last 2 s
-    true_n = np.asarray(dome_scene.shape.normal_batch(late))
-    assert (true_n @ n_d).min() > 0.97  # within 14 deg of n_d on the true surface
-    # it got there by sliding (from the top, where the normal is 30 deg off)
-    start_n = np.asarray(dome_scene.shape.normal_batch(r.query[5:6]))
-    assert (start_n @ n_d).max() < 0.9 and r.travel[-1] > 0.08
+    out = find_normals(bowl_scene, cfg, jax.random.key(0), loop="c")
+    assert out.result.contact_fraction >= 0.9
+    for s in out.steps:
+        assert s.found and s.a > 0.95, s
+        g = surface_geodesic(bowl_scene.shape, s.start, s.point, z_min=z_limit - 0.01)
+        assert s.travel <= 1.5 * g, (s.travel, g)
 
 
 @pytest.mark.slow
-def test_mjx_arm_agrees_with_c_mujoco(dome_scene):
+def test_mjx_arm_agrees_with_c_mujoco(bowl_scene):
     # the same arm run in MJX (one compiled program, ~30-60 s to compile on 2 cores) and on C
-    # MuJoCo; float64, same model and controller: measured 3e-15 m over the first second and
-    # 1e-4 m over 3 s (contact chatter amplifies round-off later). Stated tolerances: 1e-6 m
-    # until 1.5 s, 2 mm over the whole run.
+    # MuJoCo (its PD in host NumPy, the same law); float64, same model and controller: the
+    # stated tolerances are 1e-6 m until 1.5 s and 2 mm over the whole run (contact chatter
+    # amplifies round-off later).
     pytest.importorskip("mujoco.mjx")
     from jaxgpis.sim.physics.mjx_loop import rollout
 
-    top = float(dome_scene.shape.bounds()[1][2])
-    cfg = arm_config(dome_scene, z_limit=top - Z_BELOW_TOP, duration=3.0)
-    r = jax.tree.map(np.asarray, rollout(dome_scene, cfg, jax.random.key(0)))
-    rc = rollout_c(dome_scene, cfg, jax.random.key(0))
+    top = float(bowl_scene.shape.bounds()[1][2])
+    cfg = arm_config(bowl_scene, z_limit=top - Z_BELOW_TOP, duration=3.5, start_direction=START)
+    r = jax.tree.map(np.asarray, rollout(bowl_scene, cfg, jax.random.key(0)))
+    rc = rollout_c(bowl_scene, cfg, jax.random.key(0))
     err = np.linalg.norm(r.tip - rc.tip, axis=1)
     assert err[:150].max() < 1e-6 and err.max() < 2e-3
     assert int(r.status) == int(rc.status) == 0
     np.testing.assert_allclose(r.first_contact_time, rc.first_contact_time, atol=2e-3)
     np.testing.assert_allclose(r.contact_fraction, rc.contact_fraction, atol=0.05)
     assert abs(int(r.n_points[-1]) - int(rc.n_points[-1])) <= 1
-    lo, hi = dome_scene.q_min - JOINT_TOL, dome_scene.q_max + JOINT_TOL
+    lo, hi = bowl_scene.q_min - JOINT_TOL, bowl_scene.q_max + JOINT_TOL
     assert np.all(r.q >= lo) and np.all(r.q <= hi)

@@ -5,7 +5,7 @@ on the true surface it is compared with.
 Fast variant (default suite): the probe on the session's 0.2 m box (tests/conftest.py) in the C
 MuJoCo loop, n_d1 = +x (the face it first touches) then n_d2 = +y (the next face round the
 edge). The arm on the upright bowl with the paper's normals is the slow test in
-tests/test_arm_bowl.py.
+tests/test_arm.py.
 """
 
 import dataclasses
@@ -55,6 +55,6 @@ def test_two_steps_on_the_box_in_the_c_loop(scene, cfg):
     # step 2 slid from the +x face to its +y edge: travel against the shortest path on the true
     # surface between the same points. Measured 0.224 m against 0.100 m (2.2x): greedy ascent of
     # a(x) under a GPIS with 3 cm of data is no straight line on a 20 cm box (the upright bowl,
-    # the paper's case, is within 1.5x: tests/test_arm_bowl.py, benchmarks/arm_bowl.py)
+    # the paper's case, is within 1.5x: tests/test_arm.py, benchmarks/arm_bowl.py)
     g = surface_geodesic(scene.shape, s2.start, s2.point)
     assert 0.05 < g and s2.travel <= 2.5 * g, (s2.travel, g)

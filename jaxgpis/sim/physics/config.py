@@ -335,12 +335,13 @@ def arm_config(
     eq. 32, c = 100.
 
     Two settings differ from the probe's defaults. The approach reaches the predicted surface at
-    ``v_contact`` = 6 mm/s: the arm's effective mass at the tip is 1.7-8.9 kg depending on the
-    direction (eigenvalues at the home pose above the bowl), so the impulse at 6 mm/s is up to
-    ~0.05 N s and the 10 ms-filtered first-contact peak stays below 2 f_max (at the probe's
-    0.05 m/s it was ~10 f_max, at 0.01 m/s up to 2 f_max). And the controller's tasks use the
-    sensed contact normal
-    (``normal_source="sensed"``; the paper uses the GPIS normal, which with l = 0.2 m cannot
+    ``v_contact`` = 1 cm/s: the arm's effective mass at the tip is 1.7-8.9 kg depending on the
+    direction (eigenvalues at the home pose above the bowl), so without the slow-down (contact
+    at ``v_approach`` = 5 cm/s) the first contact peaked at 5-9 f_max; at 1 cm/s it stays below
+    2 f_max over 8 directions, and what remains of the peak (1.4-2.0 f_max) is the 3-5 N chatter
+    of the sliding that starts at the next 5 Hz tick, not the impact (6 mm/s gave the same
+    peaks). And the controller's tasks use the sensed contact normal (``normal_source="sensed"``;
+    the paper uses the GPIS normal, which with l = 0.2 m cannot
     resolve the upright bowl's 6 mm lip, so the ball slid over it and lost contact half of the
     time: measured 47 % contact with the GPIS normal, 100 % with the sensed one, 8 s).
 
@@ -362,7 +363,7 @@ def arm_config(
         controller=arm_controller_params(),
         start_direction=direction,
         v_approach=0.05,
-        v_contact=0.006,
+        v_contact=0.01,
         tip_stiffness=150.0,
         tip_damping=100.0,
         z_limit=float("-inf") if z_limit is None else float(z_limit),

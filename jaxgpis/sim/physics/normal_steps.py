@@ -235,11 +235,17 @@ def _pull_string(shape: Any, pts: np.ndarray, iters: int = 300) -> float:
     pts = np.array(pts, np.float64)
     if len(pts) < 3:
         return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
-    for _ in range(iters):
+    length = np.inf
+    for it in range(iters):
         mid = 0.5 * (pts[:-2] + pts[2:])
         f = np.asarray(shape.sdf_batch(jnp.asarray(mid)), np.float64)
         nrm = np.asarray(shape.normal_batch(jnp.asarray(mid)), np.float64)
         pts[1:-1] = 0.5 * pts[1:-1] + 0.5 * (mid - f[:, None] * nrm)
+        if it % 10 == 9:  # converged?
+            new = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+            if length - new < 1e-6 * new:
+                break
+            length = new
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     mid = 0.5 * (pts[1:] + pts[:-1])
     off = np.abs(np.asarray(shape.sdf_batch(jnp.asarray(mid)), np.float64))
