@@ -112,6 +112,12 @@ def main() -> None:
         jax.block_until_ready(exe(d0))
         return exe, d0
 
+    # the chunked program computes the same runs (each run is independent of the others)
+    outs = {k: compiled[k][0](scene.mjx_model, *compiled[k][1:4]) for k in ((128, None), (128, 32))}
+    same = float(
+        np.max(np.abs(np.asarray(outs[(128, None)].tip) - np.asarray(outs[(128, 32)].tip)))
+    )
+    bench.progress(f"chunked vs one vmap: max |tip difference| {same:.3g} m")
     steps = {b: step_only(b) for b in (32, 128)}
     times: dict = {k: [] for k in list(compiled) + [("step", 32), ("step", 128)]}
     loads = []
@@ -166,6 +172,7 @@ def main() -> None:
         ),
     )
     res["loads"] = loads
+    res["chunked_vs_vmap_max_tip_difference_m"] = same
     print_table(rows, list(rows[0]), title="per-run time against batch and chunking")
     bench.progress(f"mjx.step alone: {res['mjx_step_only']}; bytes/run: {res['bytes_per_run']}")
     bench.finish(res, Path(__file__).parent / "results" / args.out)

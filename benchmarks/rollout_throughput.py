@@ -349,6 +349,14 @@ def main() -> None:
         title=f"rollout throughput ({bench.config['duration']:g} s runs)",
     )
     out = Path(__file__).parent / "results" / "rollout_throughput.json"
+    for res in results.values():  # each robot's section carries its own run's time and load
+        res["started_utc"] = bench.started
+        res["load_average_start"] = bench.load_start
+    if args.robot != "both" and out.exists():  # keep the other robot's section of an earlier run
+        import json
+
+        old = json.loads(out.read_text()).get("results", {})
+        results = {**{k: v for k, v in old.items() if k not in results}, **results}
     bench.finish(results, out)
 
 

@@ -21,7 +21,7 @@ pytest.importorskip("mujoco.mjx")
 
 from jaxgpis.sim.physics.config import RolloutConfig, approach_time, stack_configs  # noqa: E402
 from jaxgpis.sim.physics.core import approach_speed  # noqa: E402
-from jaxgpis.sim.physics.mjx_loop import batch_rollout  # noqa: E402
+from jaxgpis.sim.physics.mjx_loop import batch_rollout, chunked_vmap  # noqa: E402
 
 GAP = 0.05  # tip sphere to the box at the start [m], as the session scene's default start
 
@@ -100,3 +100,18 @@ def test_the_approach_slows_down_near_the_surface(eight):
         assert speed[i, k - 2 : k].max() < 1.5 * vc, (i, speed[i, k - 5 : k + 1])
         # far from the box (the first 0.1 s after accelerating) at about v_approach
         assert speed[i, 5:10].max() > 0.8 * va
+
+
+def test_chunked_vmap_equals_vmap():
+    # batch_rollout(chunk=...) runs lax.map over vmapped chunks: the same results as one vmap
+    def one(m, d0, cfg, key):
+        return dict(y=m * cfg["a"] + d0 + jax.random.uniform(key), z=jnp.sum(cfg["b"]))
+
+    g = jax.vmap(one, in_axes=(None, None, 0, 0))
+    cfg = dict(a=jnp.arange(12.0), b=jnp.arange(36.0).reshape(12, 3))
+    keys = jax.random.split(jax.random.key(0), 12)
+    ref = g(2.0, 1.0, cfg, keys)
+    for chunk in (1, 3, 4, 12):
+        out = jax.jit(chunked_vmap(g, chunk))(2.0, 1.0, cfg, keys)
+        for k in ref:
+            np.testing.assert_array_equal(out[k], ref[k])

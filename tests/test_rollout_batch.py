@@ -66,6 +66,22 @@ def test_batch_equals_single_runs(scene, batch):
         np.testing.assert_allclose(b.travel, one.travel, atol=1e-6)
 
 
+@pytest.mark.slow
+def test_chunked_batch_equals_one_vmap(scene, cfg, batch):
+    # batch_rollout(chunk=...) runs the batch as lax.map over vmapped chunks (a second compiled
+    # program; benchmarks/batch_scaling.py measures when it is faster): the same runs, the
+    # poisoned member included; a chunk that does not divide the batch pads it
+    _, keys, res = batch
+    stacked = stack_configs(_batch_configs(cfg))
+    stacked.controller.k_n[6] = np.nan
+    for chunk in (4, 3):
+        out = jax.tree.map(np.asarray, batch_rollout(scene, stacked, keys, chunk=chunk))
+        assert out.status.shape == (8,)
+        np.testing.assert_array_equal(out.status, res.status)
+        np.testing.assert_allclose(out.tip, res.tip, atol=1e-9)
+        np.testing.assert_array_equal(out.n_points, res.n_points)
+
+
 def test_nan_run_is_isolated_and_away_gives_no_contact(batch):
     _, _, res = batch
     names = res.status_name()

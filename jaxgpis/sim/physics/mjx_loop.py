@@ -87,6 +87,7 @@ __all__ = [
     "batch_rollout",
     "bounds_reason",
     "build_loop",
+    "chunked_vmap",
     "compiler_options",
     "finish",
     "prepare",
@@ -339,13 +340,14 @@ def _compiled(
     if batched:
         f = jax.vmap(f, in_axes=(None, None, 0, 0))
     if batched and chunk:
-        f = _chunked(f, chunk)
+        f = chunked_vmap(f, chunk)
     return jax.jit(f, compiler_options=compiler_options(scene, batched))
 
 
-def _chunked(g: Any, chunk: int) -> Any:
-    """``g`` (vmapped over cfg and keys) applied to chunks of ``chunk`` runs one after another
-    (``lax.map``); the batch size must be a multiple of ``chunk``."""
+def chunked_vmap(g: Any, chunk: int) -> Any:
+    """``f(m, d0, cfg, keys)`` that applies ``g`` (vmapped over ``cfg`` and ``keys``, their
+    leading axis) to chunks of ``chunk`` members one after another (``lax.map``) and
+    concatenates the results; the batch size must be a multiple of ``chunk``."""
 
     def f(m, d0, cfg, keys):
         B = keys.shape[0]
