@@ -9,6 +9,8 @@ Measured in one process, interleaved (the machine is shared; ratios within one r
   (cache), not from the work or from dispatch;
 * ``mjx.step`` alone in a ``lax.scan`` at batch 32 and 128 (constant control), to see whether the
   physics or the GP/controller part degrades;
+* wall time and process CPU time (all threads; far less sensitive to other jobs on the shared
+  machine than wall time; CPU / wall = the busy threads);
 * the bytes per run of the loop's carry (``mjx.Data`` + GPIS + controller state) and of the
   recorded history, against the cache sizes of this CPU (``/sys/devices/system/cpu``).
 
@@ -120,17 +122,20 @@ def main() -> None:
     bench.progress(f"chunked vs one vmap: max |tip difference| {same:.3g} m")
     steps = {b: step_only(b) for b in (32, 128)}
     times: dict = {k: [] for k in list(compiled) + [("step", 32), ("step", 128)]}
+    cpu: dict = {k: [] for k in times}  # process CPU time (all threads): robust to other load
     loads = []
     for _ in range(args.reps):  # interleaved repeats
         for k, (exe, d0, cfg, ks, _) in compiled.items():
             loads.append(bench.check_load(str(k))[0])
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             jax.block_until_ready(exe(scene.mjx_model, d0, cfg, ks))
             times[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
         for b, (exe, d0) in steps.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             jax.block_until_ready(exe(d0))
             times[("step", b)].append(time.perf_counter() - t0)
+            cpu[("step", b)].append(time.process_time() - c0)
     # sizes per run
     c1 = jax.tree.map(lambda a: a[0], configs(1))
     d0 = scene.make_mjx_data()
@@ -142,26 +147,50 @@ def main() -> None:
     carry = jax.jit(init_carry)(d0, c1, jax.random.key(0))
     rows, res = [], {"runs": []}
     t32 = np.median(times[(32, None)]) / 32
+    c32 = np.median(cpu[(32, None)]) / 32
     for (b, ch), v in times.items():
         if b == "step":
             continue
         per = float(np.median(v)) / b
+        per_cpu = float(np.median(cpu[(b, ch)])) / b
         r = dict(
             batch=b,
             chunk=ch,
             wall_s=[float(x) for x in v],
+            cpu_s=[float(x) for x in cpu[(b, ch)]],
             per_run_ms=1e3 * per,
             per_run_vs_batch32=per / t32,
+            per_run_cpu_ms=1e3 * per_cpu,
+            per_run_cpu_vs_batch32=per_cpu / c32,
+            threads_busy=float(np.median(cpu[(b, ch)]) / np.median(v)),
             compile_s=compiled[(b, ch)][4],
         )
         res["runs"].append(r)
-        rows.append({k: r[k] for k in ("batch", "chunk", "per_run_ms", "per_run_vs_batch32")})
+        rows.append(
+            {
+                k: r[k]
+                for k in (
+                    "batch",
+                    "chunk",
+                    "per_run_ms",
+                    "per_run_vs_batch32",
+                    "per_run_cpu_ms",
+                    "per_run_cpu_vs_batch32",
+                    "threads_busy",
+                )
+            }
+        )
     s32 = np.median(times[("step", 32)]) / 32
     s128 = np.median(times[("step", 128)]) / 128
+    sc32 = np.median(cpu[("step", 32)]) / 32
+    sc128 = np.median(cpu[("step", 128)]) / 128
     res["mjx_step_only"] = dict(
         per_env_step_us_32=1e6 * s32 / n_steps,
         per_env_step_us_128=1e6 * s128 / n_steps,
         ratio_128_vs_32=s128 / s32,
+        cpu_per_env_step_us_32=1e6 * sc32 / n_steps,
+        cpu_per_env_step_us_128=1e6 * sc128 / n_steps,
+        cpu_ratio_128_vs_32=sc128 / sc32,
     )
     res["bytes_per_run"] = dict(
         carry=tree_bytes(carry),

@@ -169,10 +169,13 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
     c_warm = time.perf_counter() - t0
     rollout_c(scene, _configs(base, 1)[0], jax.random.key(0), pd="jax")  # warm-up
 
+    cpu_per_run: dict[str, list[float]] = {"numpy": [], "jax": []}
+
     def time_c(pd: str = "numpy", n: int = n_c) -> tuple[float, int, float]:
         load = bench.check_load(f"{robot} C ({pd} PD)")[0]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         runs = [rollout_c(scene, c, keys[i], pd=pd) for i, c in enumerate(_configs(base, n))]
+        cpu_per_run[pd].append((time.process_time() - c0) / n)
         return (time.perf_counter() - t0) / n, sum(int(r.status) == 0 for r in runs), load
 
     c_before, c_ok, load_before = time_c()
@@ -219,12 +222,14 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
         lower_s, comp_s, compiled = compile_seconds(f, scene.mjx_model, d0, cfg, ks)
         jax.block_until_ready(compiled(scene.mjx_model, d0, cfg, ks))  # warm-up
         reps = 1 if (args.quick or b >= 128) else 2
-        ts = []
+        ts, cs = [], []
         for _ in range(reps):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = jax.block_until_ready(compiled(scene.mjx_model, d0, cfg, ks))
             ts.append(time.perf_counter() - t0)
+            cs.append(time.process_time() - c0)
         wall = float(np.median(ts))
+        cpu_run = float(np.median(cs)) / b
         sps = b * duration / wall
         st = np.asarray(out.status)
         res["mjx"].append(
@@ -239,6 +244,7 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
                 us_per_env_step=1e6 * wall / (b * n_steps),
                 n_ok=int((st == 0).sum()),
                 load1=load,
+                cpu_s_per_run=cpu_run,
             )
         )
         bench.progress(
@@ -252,6 +258,8 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
         wall_per_run_after=c_after,
         load1_after=load_after,
         wall_per_run=c_wall,
+        cpu_s_per_run=float(np.median(cpu_per_run["numpy"])),
+        naive_jitted_pd_cpu_s_per_run=float(np.median(cpu_per_run["jax"])),
         sim_s_per_s=c_sps,
         runs_per_min=60 / c_wall,
         env_steps_per_s=n_steps / c_wall,
@@ -270,9 +278,11 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
             sim_s_per_s=c_sps,
             runs_per_min=60 / c_wall,
             vs_C="1.00x",
+            cpu_vs_C="1.00x",
             load1=f"{load_before:.1f}/{load_after:.1f}",
         )
     )
+    cc = res["c"]
     rows.append(
         dict(
             robot=robot,
@@ -283,11 +293,14 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
             sim_s_per_s=duration / c_naive,
             runs_per_min=60 / c_naive,
             vs_C=f"{c_wall / c_naive:.2f}x",
+            cpu_vs_C=f"{cc['cpu_s_per_run'] / cc['naive_jitted_pd_cpu_s_per_run']:.2f}x",
             load1=f"{load_naive:.1f}",
         )
     )
     for r in res["mjx"]:
         r["speedup_vs_c"] = r["sim_s_per_s"] / c_sps
+        # the same ratio in process CPU time (all threads), less sensitive to other jobs
+        r["cpu_speedup_vs_c"] = res["c"]["cpu_s_per_run"] / r["cpu_s_per_run"]
         rows.append(
             dict(
                 robot=robot,
@@ -298,6 +311,7 @@ def bench_robot(robot: str, args, bench: Bench) -> tuple[list[dict], dict]:
                 sim_s_per_s=r["sim_s_per_s"],
                 runs_per_min=r["runs_per_min"],
                 vs_C=f"{r['speedup_vs_c']:.2f}x",
+                cpu_vs_C=f"{r['cpu_speedup_vs_c']:.2f}x",
                 load1=f"{r['load1']:.1f}",
             )
         )
@@ -344,6 +358,7 @@ def main() -> None:
             "sim_s_per_s",
             "runs_per_min",
             "vs_C",
+            "cpu_vs_C",
             "load1",
         ],
         title=f"rollout throughput ({bench.config['duration']:g} s runs)",
