@@ -127,6 +127,7 @@ def main() -> None:
         all_a_above_0_95=all(s["found"] and s["a"] > 0.95 for s in steps),
         max_travel_over_geodesic=max(s["travel_over_geodesic"] for s in steps),
         wall_s=time.perf_counter() - t0,
+        history={k: np.round(np.asarray(v), 4).tolist() for k, v in res.history.items()},
     )
     bench.finish(out, Path(__file__).parent / "results" / "arm_bowl.json")
 

@@ -43,8 +43,8 @@ def physics_run(scene, strategy: str, seed: int, budget: float, checkpoints, ben
     from jaxgpis.sim.physics.mjx_loop import rollout
     from jaxgpis.sim.physics.result import add_metrics
 
-    # sliding runs at ~0.08 m/s: explore long enough for the budget (the excess is cut off)
-    cfg = RolloutConfig(explore_time=budget / 0.06 + 2.0, start_jitter=0.01)
+    # sliding runs at 0.05-0.08 m/s: explore long enough for the budget (the excess is cut off)
+    cfg = RolloutConfig(explore_time=budget / 0.04 + 2.0, start_jitter=0.01)
     policy = None if strategy == "greedy" else make_policy(strategy, ExploreConfig())
     t0 = time.perf_counter()
     res = jax.tree.map(np.asarray, rollout(scene, cfg, jax.random.key(seed), policy=policy))

@@ -50,6 +50,10 @@ def test_two_steps_on_the_box_in_the_c_loop(scene, cfg):
     assert s1.found and s2.found, out.steps
     assert s1.a > 0.95 and s2.a > 0.95
     assert s1.t < s2.t < 5.0 and len(out.result.t) < 25  # stopped once both were found
+    h = out.history  # a(x) at every check (the paper's Fig. 5a)
+    assert np.all(np.diff(h["step"]) >= 0) and h["step"][-1] == 1
+    np.testing.assert_allclose(h["a"][-1], s2.a)
+    np.testing.assert_allclose(h["t"][-1], s2.t)
     # the model was right: the true normal there is the desired one (within ~25 degrees)
     assert s1.true_cos > 0.9 and s2.true_cos > 0.9
     # step 2 slid from the +x face to its +y edge: travel against the shortest path on the true

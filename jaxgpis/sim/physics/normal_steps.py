@@ -60,10 +60,14 @@ class NormalStep(NamedTuple):
 
 
 class NormalSteps(NamedTuple):
-    """Result of :func:`find_normals`: the run and one :class:`NormalStep` per desired normal."""
+    """Result of :func:`find_normals`: the run, one :class:`NormalStep` per desired normal, and
+    the evolution of the acquisition at the checks (the paper's Fig. 5a): ``history`` has
+    ``t`` (m,) [s], ``travel`` (m,) [m], ``step`` (m,) (index of the desired normal), ``a``
+    (m,) and ``point`` (m, 3), one row per check after the first contact."""
 
     result: RolloutResult
     steps: list[NormalStep]
+    history: dict[str, np.ndarray]
 
 
 @jax.jit
@@ -110,6 +114,7 @@ def find_normals(
     nds = nds / norms[:, None]
     config = dataclasses.replace(config, n_desired=tuple(nds[0]))
     steps: list[dict] = []
+    hist: list[tuple] = []
     cur = dict(k=0, travel0=None, start=None)
 
     def between(st: SegmentState):
@@ -124,6 +129,7 @@ def find_normals(
             cur["travel0"] = 0.0
         k = cur["k"]
         a = float(_acq(slow.gp, x, jnp.asarray(nds[k], x.dtype)))
+        hist.append((float(st.time), travel, k, a, *np.asarray(x, np.float64)))
         if a <= threshold:
             return None
         steps.append(
@@ -163,7 +169,9 @@ def find_normals(
             nan3 = np.full(3, np.nan)
             start = cur["start"] if k == len(steps) and cur["start"] is not None else nan3
             out.append(NormalStep(n_d, False, np.nan, np.nan, start, nan3, np.nan, np.nan))
-    return NormalSteps(res, out)
+    h = np.asarray(hist, np.float64).reshape(-1, 7)
+    history = dict(t=h[:, 0], travel=h[:, 1], step=h[:, 2].astype(int), a=h[:, 3], point=h[:, 4:])
+    return NormalSteps(res, out, history)
 
 
 def surface_geodesic(
