@@ -43,11 +43,11 @@ def _scene_and_config(robot: str, duration: float):
         scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
         return scene, RolloutConfig(duration=duration), "probe on a 0.2 m box"
     bowl = Bowl()
-    scene = make_scene(bowl, "arm", arm_home_height=0.03)
+    # the setup of tests/test_arm.py: home beside the bowl, horizontal approach (touch ~2.2 s)
+    scene = make_scene(bowl, "arm", arm_home_height=-0.015, arm_home_offset=(0.2, 0.0))
     top = float(bowl.bounds()[1][2])
-    rim = (0.0, -(bowl.diameter / 2 - bowl.thickness / 2), top)
-    cfg = arm_config(scene, z_limit=top - 0.03, target=rim, duration=duration)
-    return scene, cfg, "arm on the upright bowl from its rim, z_limit = top - 3 cm"
+    cfg = arm_config(scene, z_limit=top - 0.03, start_direction=(-1.0, 0.0, 0.0), duration=duration)
+    return scene, cfg, "arm on the upright bowl from the side, z_limit = rim - 3 cm"
 
 
 def _configs(base, b: int):
