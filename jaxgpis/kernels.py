@@ -103,11 +103,52 @@ def _matern52_jets(d2, l):
 
 matern52.radial_jets = _matern52_jets
 
+#: the long-range part of :func:`multiscale`: an IMQ of length ``MULTISCALE_RATIO * l``
+MULTISCALE_RATIO = 3.0
+
+
+def multiscale(x1: jax.Array, x2: jax.Array, length_scale: jax.Array) -> jax.Array:
+    """Two length scales in one kernel: Matérn-5/2 at ``l`` plus an IMQ at ``L = 3 l``,
+    scaled to unit amplitude: ``k = matern52(r; l) + L / sqrt(r^2 + L^2)``.
+
+    The short part resolves edges and holes near the data; the heavy-tailed long part (the
+    paper's kernel, eq. 7) keeps a closed, consistent inside and outside between distant
+    contacts, where a short kernel alone falls back to its prior mean everywhere (an object of
+    thin shells around the touched patches). ``k(x, x) = 2``.
+
+    Args:
+        x1: ``(d,)`` point.
+        x2: ``(d,)`` point.
+        length_scale: scalar ``l > 0`` of the short part.
+
+    Returns:
+        Scalar covariance.
+    """
+    L = MULTISCALE_RATIO * length_scale
+    return matern52(x1, x2, length_scale) + L * imq(x1, x2, L)
+
+
+def _multiscale_radial(d2, l):
+    L = MULTISCALE_RATIO * l
+    return _matern52_radial(d2, l) + L * jax.lax.rsqrt(d2 + L**2)
+
+
+def _multiscale_jets(d2, l):
+    L = MULTISCALE_RATIO * l
+    phi, d1, dd = _matern52_jets(d2, l)
+    u = jax.lax.rsqrt(d2 + L**2)  # (s + L^2)^(-1/2): phi = L u, phi' = -L u^3 / 2, ...
+    return phi + L * u, d1 - 0.5 * L * u**3, dd + 0.75 * L * u**5
+
+
+multiscale.radial = _multiscale_radial
+multiscale.radial_jets = _multiscale_jets
+
 KERNELS: dict[str, Kernel] = {
     "imq": imq,
     "se": squared_exponential,
     "squared_exponential": squared_exponential,
     "matern52": matern52,
+    "multiscale": multiscale,
 }
 
 

@@ -19,7 +19,10 @@ FD_TOL = {np.float32: 2e-3, np.float64: 1e-5}
 
 
 def np_radial(name, d2, l):
-    """Closed forms ``k(r^2)``: IMQ (eq. 7), squared exponential, Matern-5/2."""
+    """Closed forms ``k(r^2)``: IMQ (eq. 7), squared exponential, Matern-5/2, multiscale."""
+    if name == "multiscale":
+        big = 3.0 * l
+        return np_radial("matern52", d2, l) + big / np.sqrt(d2 + big**2)
     if name == "imq":
         return 1.0 / np.sqrt(d2 + l**2)
     if name == "se":
@@ -55,7 +58,9 @@ def fd_joint(name, x1, x2, h=1e-4):
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kernel", [kernels.imq, kernels.squared_exponential, kernels.matern52])
+@pytest.mark.parametrize(
+    "kernel", [kernels.imq, kernels.squared_exponential, kernels.matern52, kernels.multiscale]
+)
 def test_kernel_radial_fast_path_matches_pairwise_definition(kernel):
     rng = np.random.default_rng(9)
     A, B = rng.normal(size=(7, 3)), rng.normal(size=(5, 3))
@@ -66,7 +71,7 @@ def test_kernel_radial_fast_path_matches_pairwise_definition(kernel):
     assert np.all(np.isfinite(np.asarray(g)))
 
 
-@pytest.mark.parametrize("name", ["imq", "se", "matern52"])
+@pytest.mark.parametrize("name", ["imq", "se", "matern52", "multiscale"])
 def test_kernel_values_match_closed_forms(name, dtype, tol):
     rtol, atol = tol
     rng = np.random.default_rng(3)
@@ -83,10 +88,10 @@ def test_kernel_values_match_closed_forms(name, dtype, tol):
     np.testing.assert_allclose(np.asarray(K), want, rtol=rtol, atol=atol)
     np.testing.assert_allclose(pair, want, rtol=rtol, atol=atol)
     np.testing.assert_allclose(np.asarray(vec), want[0], rtol=rtol, atol=atol)
-    assert want[0, 0] == pytest.approx(1.0 / L if name == "imq" else 1.0)
+    assert want[0, 0] == pytest.approx({"imq": 1.0 / L, "multiscale": 2.0}.get(name, 1.0))
 
 
-@pytest.mark.parametrize("name", ["imq", "se", "matern52"])
+@pytest.mark.parametrize("name", ["imq", "se", "matern52", "multiscale"])
 def test_functional_covariance_entries_match_finite_differences(name, dtype):
     """Each entry of the joint covariance of ``(f, grad f)``: value, first and mixed second
     derivatives, against central differences of the closed-form kernel."""
@@ -111,18 +116,23 @@ def test_functional_covariance_entries_match_finite_differences(name, dtype):
         )
 
 
-@pytest.mark.parametrize("name", ["imq", "se", "matern52"])
+@pytest.mark.parametrize("name", ["imq", "se", "matern52", "multiscale"])
 def test_functional_covariance_at_coincident_points_closed_form(name, dtype, tol):
     """At ``x1 = x2``: ``cov(f, df) = 0`` and ``cov(grad f, grad f) = -2 phi'(0) I``."""
     rtol, atol = tol
-    minus_2dphi0 = {"imq": L**-3, "se": L**-2, "matern52": 5.0 / (3.0 * L**2)}[name]
+    minus_2dphi0 = {
+        "imq": L**-3,
+        "se": L**-2,
+        "matern52": 5.0 / (3.0 * L**2),
+        "multiscale": 5.0 / (3.0 * L**2) + (3.0 * L) ** -2,
+    }[name]
     x = jnp.broadcast_to(jnp.asarray([0.1, -0.2, 0.05], dtype), (4, 3))
     I4 = jnp.eye(4, dtype=dtype)
     J = np.asarray(
         kernels.functional_covariance(kernels.get_kernel(name), x, I4, x, I4, jnp.asarray(L, dtype))
     )
     want = np.zeros((4, 4))
-    want[0, 0] = 1.0 / L if name == "imq" else 1.0
+    want[0, 0] = {"imq": 1.0 / L, "multiscale": 2.0}.get(name, 1.0)
     want[1:, 1:] = minus_2dphi0 * np.eye(3)
     np.testing.assert_allclose(J, want, rtol=rtol, atol=atol * minus_2dphi0)
 

@@ -11,9 +11,11 @@ import functools
 import math
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from jaxgpis import metrics
+from jaxgpis import metrics, priors
 from jaxgpis.gpis import GPISParams, GPISState
 from jaxgpis.numerics import check_number, check_vector
 
@@ -32,8 +34,16 @@ __all__ = [
     "model_spec",
 ]
 
-STRATEGIES = ("greedy", "global", "random_probe", "active_probe", "greedy_global", "coverage")
-MODELS = ("paper", "prior", "free", "prior_free")
+STRATEGIES = (
+    "greedy",
+    "global",
+    "random_probe",
+    "active_probe",
+    "greedy_global",
+    "coverage",
+    "level_set",
+)
+MODELS = ("paper", "prior", "free", "prior_free", "multiscale")
 #: the best configuration measured so far by ``benchmarks/shapes.py`` (its targets are checked
 #: for it); :func:`explore`'s defaults stay the paper's until the full benchmark confirms it
 RECOMMENDED_MODEL = "prior"
@@ -54,6 +64,15 @@ class ModelSpec:
         distance_labels: free-space points are labelled with the saturated distance
             ``tanh(free_slope * d)`` (``d``: their distance from the contact they were sensed
             at; a distance-valued GPIS, cf. Log-GPIS) instead of the paper's ``1``.
+        prior_max_cost: a superquadric fit is used only if its robust cost per contact
+            (``PriorParams.cost``, m^2) is at most this: the shape must explain the contacts.
+        prior_max_free_inside: ... and at most this fraction of the free-space rows of the
+            model lie inside it (more than 5 mm): the shape must not fill space the probe has
+            been in (a torus's hole, a bowl's cavity). A rejected fit leaves (or puts back) the
+            constant prior mean.
+        switch_without_prior: switch from ``start_params`` to ``params`` at the first fit
+            even when it is rejected (with the constant prior mean); otherwise the model waits
+            for an accepted fit.
     """
 
     params: GPISParams
@@ -61,6 +80,30 @@ class ModelSpec:
     prior: bool = False
     free_offsets: tuple = ()
     distance_labels: bool = False
+    prior_max_cost: float = math.inf
+    prior_max_free_inside: float = 1.0
+    switch_without_prior: bool = False
+
+    def free_inside(self, prior: priors.PriorParams, free) -> float:
+        """Fraction of the ``(k, 3)`` free-space points ``free`` more than 5 mm inside the
+        prior's superquadric (0 for none)."""
+        F = np.asarray(free, np.float64).reshape(-1, 3)
+        if len(F) == 0:
+            return 0.0
+        k = len(F)
+        pad = np.concatenate([F, np.repeat(F[:1], (1 << max(6, (k - 1).bit_length())) - k, 0)])
+        d = np.asarray(_radial(prior, jnp.asarray(pad, prior.center.dtype)))[:k]
+        return float(np.mean(d < -0.005))
+
+    def accepts(self, prior: priors.PriorParams, free) -> bool:
+        """Whether a fitted prior is used: the fit succeeded (``weight > 0``), its cost per
+        contact is at most ``prior_max_cost`` and at most ``prior_max_free_inside`` of the
+        free-space points ``free`` lie inside it (:meth:`free_inside`)."""
+        if float(prior.weight) == 0.0 or not float(prior.cost) <= self.prior_max_cost:
+            return False
+        if self.prior_max_free_inside >= 1.0:
+            return True
+        return self.free_inside(prior, free) <= self.prior_max_free_inside
 
 
 def model_spec(model: str) -> ModelSpec:
@@ -74,9 +117,17 @@ def model_spec(model: str) -> ModelSpec:
       prior mean 1; every contact also records the free points 2, 5 and 10 cm out along its
       normal, and every free point (these, the approach, the touch approaches) is labelled
       ``tanh(10 d)`` by its distance ``d`` from the surface point it was sensed from.
-    * ``"prior_free"``: ``"free"`` with the superquadric prior mean of ``"prior"`` fitted as
-      soon as there are ``prior_min_contacts`` contacts (the same kernel before and after: the
-      switch is one forward solve).
+    * ``"prior_free"``: the free-space rows and distance labels of ``"free"`` with the
+      superquadric prior mean of ``"prior"``: the paper's kernel until the first prior fit
+      (measured: before it, the short kernel on a constant prior has no inside and meshes to
+      nothing), then the residual GP of ``"prior"``.
+    * ``"multiscale"`` (ours): the free-space rows and distance labels of ``"free"``; the paper's
+      IMQ kernel (``l = 0.2``, ``sigma_n = 0.1``) until ``prior_min_contacts`` contacts, then
+      the two-scale kernel :func:`jaxgpis.kernels.multiscale` (Matern-5/2 at ``l = 0.1`` plus an
+      IMQ at ``0.3``) with a superquadric prior mean *only where it explains the data*: its cost
+      per contact at most ``3e-5`` m^2 (about 5 mm RMS) and at most 2 % of the free rows inside
+      it -- a box, a can or an apple get the shape, a torus, a bowl or a banana keep the
+      constant prior and the kernel's two scales.
     """
     paper = GPISParams()
     residual = GPISParams(length_scale=0.1, noise=0.1, kernel="matern52")
@@ -88,7 +139,18 @@ def model_spec(model: str) -> ModelSpec:
         return ModelSpec(residual, residual, free_offsets=FREE_OFFSETS, distance_labels=True)
     if model == "prior_free":
         return ModelSpec(
-            residual, residual, prior=True, free_offsets=FREE_OFFSETS, distance_labels=True
+            residual, paper, prior=True, free_offsets=FREE_OFFSETS, distance_labels=True
+        )
+    if model == "multiscale":
+        return ModelSpec(
+            GPISParams(length_scale=0.1, noise=0.1, kernel="multiscale"),
+            GPISParams(length_scale=0.2, noise=0.1),
+            prior=True,
+            free_offsets=FREE_OFFSETS,
+            distance_labels=True,
+            prior_max_cost=3e-5,
+            prior_max_free_inside=0.02,
+            switch_without_prior=True,
         )
     raise ValueError(f"unknown model {model!r}; use one of {MODELS}")
 
@@ -257,6 +319,9 @@ _NORMAL_MODES = {"none": 1, "tangent": 3, "gradient": 4}
 MIN_SPACING = 1e-3  #: shortest sample spacing (m): 1 mm
 MAX_RESOLUTION = 256  #: most grid cells per axis of a metric or planning mesh
 MAX_ROWS = 16384  #: most GP rows of one run (a float64 factor of 2 GiB)
+
+
+_radial = jax.jit(jax.vmap(priors.radial_distance, (None, 0)))
 
 
 def _check(owner: str, name: str, value, **kw):

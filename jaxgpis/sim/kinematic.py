@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgpis import gpis, metrics, priors, surface
-from jaxgpis.acquisition import Acquisition, variance
+from jaxgpis.acquisition import Acquisition, surface_std, variance
 from jaxgpis.gpis import GPISParams
 from jaxgpis.shapes import Shape
 from jaxgpis.sim import ideal
@@ -76,6 +76,15 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
     if strategy == "greedy_global":
         return policies.GreedyGlobal(
             acquisition, cfg.retarget_ratio, cfg.retarget_distance, cfg.plan_resolution
+        )
+    if strategy == "level_set":
+        return policies.GlobalPolicy(
+            surface_std,
+            cfg.t_star,
+            cfg.min_horizon,
+            cfg.plan_resolution,
+            cfg.spacing,
+            name="level_set",
         )
     if strategy == "coverage":
         return coverage.CoveragePolicy(
@@ -176,6 +185,7 @@ class Run:
         self.contact: list[bool] = []
         self.touches: list[np.ndarray] = []
         self.next_refit = 0.0 if cfg.spec.prior else math.inf
+        self.switched = False  # whether the model has switched to its GP (ModelSpec.params)
         self.t0 = time.perf_counter()
 
     # -- data ---------------------------------------------------------------------------------
@@ -222,20 +232,51 @@ class Run:
             jnp.asarray(Xp, dtype), jnp.asarray(mask), jnp.asarray(Fp, dtype), jnp.asarray(fmask)
         )
         spec = cfg.spec
-        if float(prior.weight) == 0.0 and self.state.prior is None:
-            return  # the fit failed: stay with the model before the prior for now
-        if self.state.prior is None and spec.start_params != spec.params:
-            # the first prior: switch from the paper's GP to the residual GP (one
-            # refactorisation of the n rows so far; every later fit is one forward solve)
+        free_rows = self.free_rows() if spec.prior_max_free_inside < 1.0 else np.zeros((0, 3))
+        accepted = spec.accepts(prior, free_rows)
+        if self.progress:
+            print(
+                f"  [{self.strategy:>13}] prior fit at {travel:.2f} m: cost "
+                f"{float(prior.cost):.2g} m^2, free inside "
+                f"{spec.free_inside(prior, free_rows):.3f}: {'used' if accepted else 'rejected'}",
+                flush=True,
+            )
+        switch = spec.start_params != spec.params and not self.switched
+        if switch and (accepted or spec.switch_without_prior):
+            # the first fit: switch from the start GP to the model's GP (one refactorisation
+            # of the n rows so far; every later fit is one forward solve)
             X, y = gpis.valid_data(self.state)
             coef = None if self.state.coef is None else self.state.coef[: int(self.state.n)]
             state = gpis.fit(
-                model_params(cfg.model).cast(dtype), X, y, self.capacity, coef=coef, prior=prior
+                spec.params.cast(dtype),
+                X,
+                y,
+                self.capacity,
+                coef=coef,
+                prior=prior if accepted else None,
             )
-        else:
-            state = _set_prior_jit(self.state, prior)
+            if int(state.status) == gpis.Status.OK:
+                self.state, self.switched = state, True
+            return
+        if switch:
+            return  # no acceptable shape yet: stay with the model before the prior
+        if not accepted:
+            if self.state.prior is None:
+                return  # no acceptable shape: keep the constant prior mean
+            prior = priors.constant_prior(float(self.state.params.prior_mean), dtype)
+        state = _set_prior_jit(self.state, prior)
         if int(state.status) == gpis.Status.OK:
             self.state = state
+
+    def free_rows(self) -> np.ndarray:
+        """``(k, 3)`` inputs of the model's free-space value rows (target > 0)."""
+        n = int(self.state.n)
+        y = np.asarray(self.state.y[:n])
+        free = np.asarray(self.state.X[:n])[y > 0]
+        if self.state.coef is not None:
+            c = np.asarray(self.state.coef[:n])[y > 0]
+            free = free[(c[:, 0] == 1) & np.all(c[:, 1:] == 0, axis=1)]
+        return free
 
     def log(self, points, contact: bool):
         self.path.extend(np.asarray(points).reshape(-1, 3))
