@@ -6,8 +6,10 @@ row-major buffer): XLA:CPU hands LAPACK column-major matrices, and a row-major `
 column-major ``L``, so every triangular solve is a free reinterpretation rather than an n x n copy
 (with a row-major ``L`` XLA inserts that transpose on every solve: 22.7 ms against 1.4 ms per solve
 at n = 2048 on 2 cores).
-Unused slots hold an identity block, so full-capacity solves are exact for the valid part and give
-zeros in the padding.
+Unused slots hold an identity block. The triangular solves and the row deletion of :func:`remove`
+read only the leading ``n x n`` block of the buffer (:mod:`~jaxgpis.gpis.triangular`: native XLA:CPU
+kernels, a full-buffer XLA fallback elsewhere), so the cost of an update follows ``n``, not the
+capacity.
 
 Instead of the weights ``b = G^{-1}(y - m)`` the state keeps ``w = L^{-1}(y - m)``, which extends in
 O(n) when a row is appended, so :func:`add` costs one triangular solve. The prior mean ``m`` is the
@@ -23,8 +25,9 @@ never raise: a rejected update returns the state unchanged except for ``status``
 Modules: :mod:`~jaxgpis.gpis.types` (status, errors, parameters, state),
 :mod:`~jaxgpis.gpis.validate` (eager checks, status selection), :mod:`~jaxgpis.gpis.factor`
 (construction, the batch factorisation, buffers), :mod:`~jaxgpis.gpis.update` (add, add_many,
-remove, set_prior), :mod:`~jaxgpis.gpis.observations` (gradient and normal rows) and
-:mod:`~jaxgpis.gpis.predict` (mean, variance, gradients, normals).
+remove, set_prior), :mod:`~jaxgpis.gpis.observations` (gradient and normal rows),
+:mod:`~jaxgpis.gpis.predict` (mean, variance, gradients, normals), :mod:`~jaxgpis.gpis.jets`
+(all of them at one point from one solve) and :mod:`~jaxgpis.gpis.triangular` (the solves).
 """
 
 from jaxgpis.gpis.factor import (
@@ -46,6 +49,7 @@ from jaxgpis.gpis.factor import (
     value_coef,
     weights,
 )
+from jaxgpis.gpis.jets import PointJets, point_jets
 from jaxgpis.gpis.observations import (
     add_gradient,
     add_normal,
@@ -79,6 +83,7 @@ __all__ = [
     "GPISParams",
     "GPISState",
     "Kernel",
+    "PointJets",
     "Status",
     "add",
     "add_gradient",
@@ -108,6 +113,7 @@ __all__ = [
     "noise_variance",
     "normal",
     "pivot_rtol",
+    "point_jets",
     "predict",
     "prior_at",
     "prior_rows",

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
 
+from jaxgpis.gpis.triangular import solve_lower, solve_upper
 from jaxgpis.gpis.types import GPISError, GPISParams, GPISState, Status
 from jaxgpis.gpis.validate import (
     check_points,
@@ -119,12 +120,12 @@ def value_coef(k: int, dim: int, dtype) -> jax.Array:
 
 
 def forward_solve(state: GPISState, b: jax.Array) -> jax.Array:
-    """``L^{-1} b`` for ``b`` of shape ``(cap,)`` or ``(cap, m)``.
+    """``L^{-1} b`` for ``b`` of shape ``(cap,)`` or ``(cap, m)`` (rows ``>= n`` stay ``b``'s).
 
-    ``Lt.T`` is a free reinterpretation: XLA:CPU hands LAPACK column-major matrices, and the
-    row-major ``L^T`` buffer is exactly a column-major ``L``, so no ``cap x cap`` copy is made.
+    Reads only the leading ``n x n`` triangle of the buffer, so the cost follows ``n``, not the
+    capacity (:func:`jaxgpis.gpis.triangular.solve_lower`).
     """
-    return solve_triangular(state.Lt.T, b, lower=True)
+    return solve_lower(state.Lt, b, state.n)
 
 
 def weights(state: GPISState) -> jax.Array:
@@ -133,7 +134,7 @@ def weights(state: GPISState) -> jax.Array:
     Compute once and pass to :func:`mean_with_weights` when evaluating many points in separate
     calls; under ``vmap`` of :func:`mean` over points it is computed once automatically.
     """
-    return solve_triangular(state.Lt.T, state.w, lower=True, trans="T")
+    return solve_upper(state.Lt, state.w, state.n)
 
 
 class Factorization(NamedTuple):

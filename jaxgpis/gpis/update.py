@@ -1,7 +1,8 @@
 """Incremental updates of the factor: append one row or a block, delete a row, swap the prior.
 
 Instead of the weights ``b = G^{-1}(y - m)`` the state keeps ``w = L^{-1}(y - m)``, which extends
-in O(n) when a row is appended, so :func:`add` costs one triangular solve (O(cap^2)). ``m`` is
+in O(n) when a row is appended, so :func:`add` costs one triangular solve (O(n^2), whatever the
+capacity: :mod:`~jaxgpis.gpis.triangular`). ``m`` is
 the prior mean of each row (:func:`~jaxgpis.gpis.prior_rows`); the prior does not enter ``G``,
 so :func:`set_prior` changes it with one forward solve and leaves the factor alone. Called
 eagerly, each update validates its input and raises :class:`GPISError`; under ``jit`` it never
@@ -25,6 +26,7 @@ from jaxgpis.gpis.factor import (
     value_coef,
 )
 from jaxgpis.gpis.predict import kappa, prior_at
+from jaxgpis.gpis.triangular import cholesky_delete
 from jaxgpis.gpis.types import GPISError, GPISState, Status
 from jaxgpis.gpis.validate import (
     NO_COEF_MESSAGE,
@@ -52,7 +54,7 @@ def _finish(old: GPISState, new: GPISState, status: jax.Array) -> GPISState:
 
 
 def add(state: GPISState, x, y) -> GPISState:
-    """Add one observation, appending a row to the Cholesky factor in O(cap^2) (one solve).
+    """Add one observation, appending a row to the Cholesky factor in O(n^2) (one solve).
 
     For an update loop, jit it with the state donated so the buffers are updated in place::
 
@@ -128,7 +130,7 @@ _add_jit = jax.jit(_add_impl)
 
 
 def add_many(state: GPISState, X, y) -> GPISState:
-    """Add a block of ``k`` observations at once (block append of the factor, O(k cap^2 + k^3)).
+    """Add a block of ``k`` observations at once (block append of the factor, O(k n^2 + k^3)).
 
     All-or-nothing: if any point is rejected, none is added.
 
@@ -239,11 +241,13 @@ _append_jit = jax.jit(append_block)
 
 
 def remove(state: GPISState, i) -> GPISState:
-    """Delete observation ``i`` with an O(cap^2) Cholesky downdate (no refactorisation).
+    """Delete observation ``i`` with an O(n^2) Cholesky downdate (no refactorisation).
 
     Deleting row/column ``i`` of ``G`` leaves the leading block of the factor untouched and turns
     the trailing block into a rank-one *update* ``L33 L33^T + l32 l32^T``, applied column by column
-    with Givens-like rotations; later observations shift down by one slot.
+    with Givens-like rotations (to ``w`` too); later observations shift down by one slot. The
+    factor is updated in place (:func:`jaxgpis.gpis.triangular.cholesky_delete`): jitted with the
+    state donated, no copy of the ``(cap, cap)`` buffer is made.
 
     Args:
         state: current state.
@@ -262,54 +266,40 @@ def remove(state: GPISState, i) -> GPISState:
 
 def _remove_impl(state: GPISState, i) -> GPISState:
     ok = (i >= 0) & (i < state.n)
-    return lax.cond(
-        ok,
-        lambda s: _finish(s, _remove_core(s, i), jnp.int32(Status.OK)),
-        lambda s: _finish(s, s, jnp.int32(Status.BAD_INDEX)),
-        state,
-    )
+    status = jnp.where(ok, Status.OK, Status.BAD_INDEX).astype(jnp.int32)
+    return _finish(state, _remove_core(state, i, ok), status)
 
 
-def _remove_core(state: GPISState, i) -> GPISState:
-    cap, n, dtype = state.capacity, state.n, state.dtype
+def _remove_core(state: GPISState, i, ok) -> GPISState:
+    # the factor and w: in place, O(n^2) (unchanged when i is outside [0, n))
+    Lt, w = cholesky_delete(state.Lt, state.w, state.n, i)
+    cap, dtype = state.capacity, state.dtype
     idx = jnp.arange(cap)
     src = jnp.minimum(jnp.where(idx >= i, idx + 1, idx), cap - 1)
     last = idx == cap - 1
-    x = jnp.where(idx > i, state.Lt[i], 0.0)[src]  # l32, shifted into the new indexing
-    x = jnp.where(last, 0.0, x)
-    Lt = state.Lt[src][:, src]
-    Lt = jnp.where(last[:, None] | last[None, :], 0.0, Lt)
-    Lt = Lt.at[cap - 1, cap - 1].set(1.0)
 
-    def body(k, carry):
-        Lt, x = carry
-        row = Lt[k]
-        lkk, xk = row[k], x[k]
-        r = jnp.sqrt(lkk**2 + xk**2)
-        c, s = r / lkk, xk / lkk
-        after = idx > k
-        row = jnp.where(after, (row + s * x) / c, row).at[k].set(r)
-        x = jnp.where(after, c * x - s * row, x)
-        return Lt.at[k].set(row), x
+    def shift(a, fill):  # rows after i move down one slot, the last one becomes padding
+        keep = last.reshape(-1, *([1] * (a.ndim - 1)))
+        return jnp.where(ok, jnp.where(keep, fill, a[src]), a)
 
-    Lt, _ = lax.fori_loop(i, n - 1, body, (Lt, x))
-    X = jnp.where(last[:, None], 0.0, state.X[src])
-    y = jnp.where(last, 0.0, state.y[src])
     coef = None
     if state.coef is not None:
-        e0 = value_coef(1, state.dim, dtype)[0]
-        coef = jnp.where(last[:, None], e0, state.coef[src])
-    valid = idx < n - 1
-    prior = prior_rows(state.params, state.prior, X, coef)
-    w = solve_triangular(Lt.T, jnp.where(valid, y - prior, 0.0), lower=True)
-    return state._replace(X=X, y=y, Lt=Lt.astype(dtype), w=w, n=n - 1, coef=coef)
+        coef = shift(state.coef, value_coef(1, state.dim, dtype)[0])
+    return state._replace(
+        X=shift(state.X, 0.0),
+        y=shift(state.y, 0.0),
+        Lt=Lt,
+        w=w,
+        n=state.n - ok.astype(jnp.int32),
+        coef=coef,
+    )
 
 
 _remove_jit = jax.jit(_remove_impl)
 
 
 def set_prior(state: GPISState, prior: PriorParams | None) -> GPISState:
-    """Swap the prior mean of a GPIS, keeping its data and factor (one forward solve, O(cap^2)).
+    """Swap the prior mean of a GPIS, keeping its data and factor (one forward solve, O(n^2)).
 
     The prior mean does not enter the covariance ``G``, so only ``w = L^{-1}(y - m_rows)``
     changes: the raw targets ``y`` are kept and the residuals under the new prior solved once

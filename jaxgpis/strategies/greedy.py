@@ -11,12 +11,22 @@ from jaxgpis.gpis import GPISState
 from jaxgpis.numerics import tangent_projector  # eq. 15, shared with the controller
 
 
+def _gradient_and_normal(
+    state: GPISState, x: jax.Array, acquisition: Acquisition
+) -> tuple[jax.Array, jax.Array]:
+    """``(grad a(x), n_F(x))``. For the default variance acquisition both come from one pass
+    over the factor (:func:`jaxgpis.gpis.point_jets`) instead of three solves by autodiff."""
+    if acquisition is variance:
+        j = gpis.point_jets(state, x)
+        return j.variance_grad, j.normal
+    return jax.grad(acquisition, argnums=1)(state, x), gpis.normal(state, x)
+
+
 def projected_gradient(
     state: GPISState, x: jax.Array, acquisition: Acquisition = variance
 ) -> tuple[jax.Array, jax.Array]:
     """``(P_{n_F}(x) grad a(x), n_F(x))``: the acquisition gradient in the tangent plane."""
-    g = jax.grad(acquisition, argnums=1)(state, x)
-    n = gpis.normal(state, x)
+    g, n = _gradient_and_normal(state, x, acquisition)
     return tangent_projector(n) @ g, n
 
 
@@ -47,8 +57,7 @@ def greedy_direction(
     Returns:
         ``(3,)`` step; zeros if both the projected gradient and the fallback vanish.
     """
-    g = jax.grad(acquisition, argnums=1)(state, x)
-    n = gpis.normal(state, x)
+    g, n = _gradient_and_normal(state, x, acquisition)
     P = tangent_projector(n)
     pg = P @ g
     norm = jnp.linalg.norm(pg)
