@@ -2,9 +2,14 @@
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/update_latency.py            # full run, ~15 min on 2 cores
+    .venv/bin/python benchmarks/update_latency.py            # full run, ~20 min on 2 cores
     .venv/bin/python benchmarks/update_latency.py --quick    # n = 256, 512, 1024 only, < 2 min
+    .venv/bin/python benchmarks/update_latency.py --scale-only   # the scale section, ~5 min
     .venv/bin/python benchmarks/update_latency.py --out /tmp/ul.json
+
+The scale section (``_update_scale.py``, first in a full run) judges the targets of issue 12 at
+n = 512, 2048, 5000 with capacity 2n in both dtypes: ``add`` against the SciPy floor, ``remove``
+against ``add``, the GP update plus the greedy direction in Hz, and the cost at a large capacity.
 
 For n in 256 ... 4096 and float32/float64 it measures, on a GPIS fitted to n points of a sphere
 (radius 0.25):
@@ -40,6 +45,7 @@ import time  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import _update_scale  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
@@ -611,16 +617,49 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="n = 256, 512, 1024, fewer repeats")
     ap.add_argument(
         "--out",
-        default=str(Path(__file__).resolve().parent / "results" / "update_latency.json"),
-        help="JSON output path (default: benchmarks/results/update_latency.json)",
+        default=None,
+        help="JSON output path (default: benchmarks/results/update_latency.json, or "
+        "update_latency_scale.json with --scale-only)",
     )
+    ap.add_argument("--scale-only", action="store_true", help="only the scale section")
+    ap.add_argument(
+        "--scale-sizes",
+        default=",".join(map(str, _update_scale.SIZES)),
+        help="n of the scale section (capacity 2n), comma-separated",
+    )
+    ap.add_argument("--scale-repeats", type=int, default=32, help="calls per median (>= 20)")
     args = ap.parse_args(argv)
+    results_dir = Path(__file__).resolve().parent / "results"
+    if args.out is None:
+        name = "update_latency_scale.json" if args.scale_only else "update_latency.json"
+        args.out = str(results_dir / name)
     sizes = [256, 512, 1024] if args.quick else [256, 512, 1024, 2048, 4096]
     dtypes = [np.float64, np.float32]
-    bench = Bench("update_latency", quick=args.quick, sizes=sizes, k_many=K_MANY)
+    scale_sizes = tuple(int(s) for s in args.scale_sizes.split(","))
+    bench = Bench(
+        "update_latency",
+        quick=args.quick,
+        sizes=sizes,
+        k_many=K_MANY,
+        scale_only=args.scale_only,
+        scale_sizes=scale_sizes,
+        scale_repeats=args.scale_repeats,
+    )
     warnings.filterwarnings("ignore", message="Some donated buffers were not usable")
+    scale = _update_scale.run(bench, scale_sizes, args.scale_repeats)
+    if args.scale_only:
+        bench.finish({"scale": scale}, args.out)
+        for w in bench.warnings:
+            print(w, flush=True)
+        return 0
     run = Runner(args, bench)
-    results: dict = {"updates": [], "add_big_capacity": [], "mesh": [], "mesh_breakdown": []}
+    results: dict = {
+        "scale": scale,
+        "updates": [],
+        "add_big_capacity": [],
+        "mesh": [],
+        "mesh_breakdown": [],
+    }
     bench.config.update(R=run.R, repeats=run.reps, bounds=BOUNDS.tolist(), radius=RADIUS)
 
     for dtype in dtypes:

@@ -1,0 +1,292 @@
+"""The scale section of ``update_latency.py``: updates whose cost follows n (issue 12, part 1).
+
+For n = 512, 2048, 5000 at capacity 2n, float64 and float32, on a GPIS fitted to n points of a
+sphere, it times (each a median over ``repeats`` >= 20 calls, compile time apart):
+
+* ``add``: a chain of donated jitted adds from n (``jax.jit(gp.add, donate_argnums=0)``);
+* the SciPy floor: ``scipy.linalg.solve_triangular`` on the Fortran-ordered n x n factor with
+  one right-hand side (the issue's floor), and BLAS ``?trsv`` itself (information);
+* ``remove``: chains of donated jitted removes of the oldest (index 0, the whole trailing block
+  is updated) and of the newest observation, from n;
+* the GP update plus the greedy direction (eq. 28) at the new contact, one donated jitted step
+  (``add`` then :func:`jaxgpis.strategies.greedy_direction` with the default variance
+  acquisition), and the greedy direction alone through the generic autodiff path (three solves)
+  for comparison;
+* ``add`` at n = 512 in a buffer of 8192: the cost follows n, not the capacity.
+
+The compiled HLO of the donated add, remove and step is searched for a copy or transpose of the
+(cap, cap) factor. Targets (the issue's): add <= 2x the SciPy floor, float32 add no slower than
+float64, update + greedy >= 100 Hz at n = 5000, remove <= 3x add.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+from _common import (
+    Bench,
+    Timing,
+    block,
+    compile_seconds,
+    fmt_seconds,
+    hlo_aliased_params,
+    hlo_big_copies,
+    print_table,
+    time_calls,
+    time_chain,
+)
+from scipy.linalg import blas
+
+import jaxgpis as gp
+from jaxgpis import strategies
+from jaxgpis.acquisition import variance as variance_acquisition
+from jaxgpis.gpis import triangular
+
+SIZES = (512, 2048, 5000)
+BIG_CAP = 8192
+TARGETS = {"add_vs_scipy": 2.0, "step_hz": 100.0, "remove_vs_add": 3.0}
+
+
+def uptime() -> str:
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def _sphere(n: int, seed: int) -> np.ndarray:
+    P = np.random.default_rng(seed).normal(size=(n, 3))
+    return 0.25 * P / np.linalg.norm(P, axis=1, keepdims=True)
+
+
+def _step(state, x, y):
+    state = gp.add(state, x, y)
+    return state, strategies.greedy_direction(state, x)
+
+
+def _generic_greedy(state, x):
+    # the autodiff path: jax.grad of the variance and gpis.normal (three solves)
+    return strategies.greedy_direction(state, x, lambda s, x: variance_acquisition(s, x))
+
+
+class Scale:
+    def __init__(self, bench: Bench, repeats: int):
+        self.bench = bench
+        self.R = repeats
+        self.fit = jax.jit(gp.fit, static_argnames="capacity")
+        self.add = jax.jit(gp.add, donate_argnums=0)
+        self.remove = jax.jit(gp.remove, donate_argnums=0)
+        self.step = jax.jit(_step, donate_argnums=0)
+        self.greedy = jax.jit(strategies.greedy_direction)
+        self.generic = jax.jit(_generic_greedy)
+
+    def state(self, P, n, cap, dtype):
+        X = jnp.asarray(P[:n], dtype)
+        s = block(self.fit(gp.GPISParams(), X, jnp.zeros(n, dtype), capacity=cap))
+        if int(s.status) != gp.Status.OK:
+            raise RuntimeError(f"fit failed at n={n}")
+        return s
+
+    def one(self, n: int, dtype, cap: int | None = None) -> dict:
+        b, R = self.bench, self.R
+        cap = 2 * n if cap is None else cap
+        name = np.dtype(dtype).name
+        tag = f"n={n} cap={cap} {name}"
+        P = _sphere(n + 3 * R + 8, seed=n).astype(dtype)
+        out: dict = {"n": n, "capacity": cap, "dtype": name, "repeats": R}
+        y0 = jnp.asarray(0.0, dtype)
+        xs = [(jnp.asarray(P[n + k]), y0) for k in range(3 * R + 8)]
+
+        b.progress(f"{tag}: add x{R} chained (donated)")
+        state = self.state(P, n, cap, dtype)
+        lo, co, compiled = compile_seconds(self.add, state, *xs[0])
+        hlo = compiled.as_text()
+        del compiled
+        # warm-up adds go to n + 2; then the timed chain from n + 2 (n + 2 ... n + R + 1)
+        state = block(self.add(state, *xs[0]))
+        state = block(self.add(state, *xs[1]))
+        timing, state = time_chain(self.add, state, xs[2 : R + 2])
+        if int(state.n) != n + R + 2 or int(state.n_rejected) != 0:
+            raise RuntimeError(f"{tag}: add chain ended at n={int(state.n)}")
+        out["add"] = {
+            "timing": timing,
+            "compile_s": lo + co,
+            "hlo_factor_copies": hlo_big_copies(hlo, (cap, cap)),
+            "hlo_alias": hlo_aliased_params(hlo),
+        }
+        if cap != 2 * n:
+            return out
+
+        for label, newest in (("remove_oldest", False), ("remove_newest", True)):
+            b.progress(f"{tag}: {label} x{R} chained (donated)")
+            lo, co, compiled = compile_seconds(self.remove, state, jnp.int32(0))
+            hlo = compiled.as_text()
+            del compiled
+            times = []
+            for k in range(R + 2):
+                i = jnp.int32(int(state.n) - 1 if newest else 0)
+                t0 = time.perf_counter()
+                state = block(self.remove(state, i))
+                if k >= 2:
+                    times.append(time.perf_counter() - t0)
+            out[label] = {
+                "timing": Timing.of(times),
+                "n_range": [int(state.n) + R, int(state.n) + 1],
+                "compile_s": lo + co,
+                "hlo_factor_copies": hlo_big_copies(hlo, (cap, cap)),
+                "hlo_alias": hlo_aliased_params(hlo),
+            }
+        # back to about n: the remove chains took 2 (R + 2) observations, add R + 2 back
+        b.progress(f"{tag}: add + greedy direction x{R} chained (donated)")
+        lo, co, compiled = compile_seconds(self.step, state, *xs[R + 2])
+        hlo = compiled.as_text()
+        del compiled
+        state, _ = block(self.step(state, *xs[R + 2]))
+        state, _ = block(self.step(state, *xs[R + 3]))
+        times, dirs = [], []
+        for k in range(R):
+            t0 = time.perf_counter()
+            state, d = block(self.step(state, *xs[R + 4 + k]))
+            times.append(time.perf_counter() - t0)
+            dirs.append(float(jnp.linalg.norm(d)))
+        out["add_greedy"] = {
+            "timing": Timing.of(times),
+            "n_range": [int(state.n) - R, int(state.n) - 1],
+            "compile_s": lo + co,
+            "direction_norm_median": float(np.median(dirs)),
+            "hlo_factor_copies": hlo_big_copies(hlo, (cap, cap)),
+        }
+        x = xs[0][0]
+        for label, fn in (("greedy", self.greedy), ("greedy_autodiff", self.generic)):
+            b.progress(f"{tag}: {label} alone")
+            lo, co, _ = compile_seconds(fn, state, x)
+            out[label] = {
+                "timing": time_calls(fn, (state, x), repeats=R, warmup=2),
+                "compile_s": lo + co,
+            }
+
+        b.progress(f"{tag}: SciPy floor")
+        Lf = np.asfortranarray(np.asarray(state.Lt)[:n, :n].T)
+        del state
+        v = np.random.default_rng(1).normal(size=n).astype(dtype)
+        trsv = blas.dtrsv if dtype == np.float64 else blas.strsv
+        out["scipy_solve"] = {
+            "timing": time_calls(
+                lambda: scipy.linalg.solve_triangular(Lf, v, lower=True, check_finite=False),
+                repeats=max(R, 50),
+                warmup=3,
+            )
+        }
+        out["blas_trsv"] = {
+            "timing": time_calls(lambda: trsv(Lf, v, lower=1), repeats=max(R, 50), warmup=3)
+        }
+        b.check_load(tag)
+        return out
+
+
+def run(bench: Bench, sizes=SIZES, repeats: int = 32) -> dict:
+    scale = Scale(bench, repeats)
+    res: dict = {
+        "backend": triangular.backend(),
+        "uptime_start": uptime(),
+        "entries": [],
+        "big_capacity": [],
+    }
+    for dtype in (np.float64, np.float32):
+        for n in sizes:
+            res["entries"].append(scale.one(n, dtype))
+        res["big_capacity"].append(scale.one(min(sizes), dtype, cap=BIG_CAP))
+    res["uptime_end"] = uptime()
+    res["targets"] = report(res)
+    return res
+
+
+def _t(e) -> float | None:
+    return None if e is None else e["timing"].median
+
+
+def report(res: dict) -> dict:
+    rows = []
+    for e in res["entries"]:
+        add, sp = _t(e["add"]), _t(e["scipy_solve"])
+        rows.append(
+            {
+                "dtype": e["dtype"],
+                "n": e["n"],
+                "cap": e["capacity"],
+                "add": fmt_seconds(add),
+                "scipy": fmt_seconds(sp),
+                "trsv": fmt_seconds(_t(e["blas_trsv"])),
+                "add/scipy": f"{add / sp:.2f}x",
+                "add/trsv": f"{add / _t(e['blas_trsv']):.2f}x",
+                "rm[0]": fmt_seconds(_t(e["remove_oldest"])),
+                "rm[n-1]": fmt_seconds(_t(e["remove_newest"])),
+                "rm[0]/add": f"{_t(e['remove_oldest']) / add:.2f}x",
+                "add+greedy": fmt_seconds(_t(e["add_greedy"])),
+                "Hz": f"{1 / _t(e['add_greedy']):.0f}",
+                "greedy": fmt_seconds(_t(e["greedy"])),
+                "greedy autodiff": fmt_seconds(_t(e["greedy_autodiff"])),
+                "compile add": fmt_seconds(e["add"]["compile_s"]),
+                "(cap,cap) copies add/rm/step": "/".join(
+                    str(len(e[k]["hlo_factor_copies"]))
+                    for k in ("add", "remove_oldest", "add_greedy")
+                ),
+            }
+        )
+    print()
+    print_table(
+        rows,
+        list(rows[0]),
+        f"Updates at capacity 2n ({res['backend']} solves; "
+        f"medians of {res['entries'][0]['repeats']} calls)",
+    )
+    rows = []
+    for e in res["big_capacity"]:
+        ref = next(u for u in res["entries"] if u["n"] == e["n"] and u["dtype"] == e["dtype"])
+        rows.append(
+            {
+                "dtype": e["dtype"],
+                "n": e["n"],
+                "add at cap 2n": fmt_seconds(_t(ref["add"])),
+                f"add at cap {e['capacity']}": fmt_seconds(_t(e["add"])),
+                "ratio": f"{_t(e['add']) / _t(ref['add']):.2f}x",
+                "cap^2 ratio": f"{(e['capacity'] / ref['capacity']) ** 2:.0f}x",
+            }
+        )
+    print()
+    print_table(rows, list(rows[0]), "The cost follows n, not the capacity")
+
+    summary, rows = {}, []
+
+    def target(metric, dtype, value, shown, goal, ok):
+        summary[f"{metric} [{dtype}]"] = {"value": value, "target": goal, "result": ok}
+        rows.append(
+            {"metric": metric, "dtype": dtype, "value": shown, "target": goal, "result": ok}
+        )
+
+    by = {(e["n"], e["dtype"]): e for e in res["entries"]}
+    for dtype in ("float64", "float32"):
+        for n in sorted({e["n"] for e in res["entries"]}):
+            e = by[(n, dtype)]
+            r = _t(e["add"]) / _t(e["scipy_solve"])
+            ok = "PASS" if r <= TARGETS["add_vs_scipy"] else "MISS"
+            target(f"add / SciPy floor, n={n}", dtype, r, f"{r:.2f}x", "<= 2x", ok)
+            r = _t(e["remove_oldest"]) / _t(e["add"])
+            ok = "PASS" if r <= TARGETS["remove_vs_add"] else "MISS"
+            target(f"remove(0) / add, n={n}", dtype, r, f"{r:.2f}x", "<= 3x", ok)
+        n = max(e["n"] for e in res["entries"])
+        hz = 1 / _t(by[(n, dtype)]["add_greedy"])
+        ok = "PASS" if hz >= TARGETS["step_hz"] else "MISS"
+        target(f"add + greedy direction, n={n}", dtype, hz, f"{hz:.0f} Hz", ">= 100 Hz", ok)
+    for n in sorted({e["n"] for e in res["entries"]}):
+        r = _t(by[(n, "float32")]["add"]) / _t(by[(n, "float64")]["add"])
+        ok = "PASS" if r <= 1.0 else "MISS"
+        target(f"float32 add / float64 add, n={n}", "both", r, f"{r:.2f}x", "<= 1x", ok)
+    print()
+    print_table(rows, ["metric", "dtype", "value", "target", "result"], "Targets (issue 12)")
+    return summary
