@@ -9,6 +9,9 @@ import os
 # cores otherwise (Cholesky factorisations measured 10-60x slower under load). Set before numpy
 # is imported; an explicit setting in the environment wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# No disk cache of mesh grids (jaxgpis.shapes.mesh_grid): the tests build what they test and
+# write nothing outside their temporary folders (the cache's own tests point it at tmp_path).
+os.environ.setdefault("JAXGPIS_CACHE_DIR", "off")
 
 import jax  # noqa: E402
 

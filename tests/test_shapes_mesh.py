@@ -101,10 +101,12 @@ def test_mesh_batch_chunking():
 # ---- the grid path (distance grid + exact refinement within the band) ---------------------------
 # A finely subdivided box (sharp edges and corners test the pseudo-normal sign) and a torus (a
 # non-convex, smooth surface), both above EXACT_MAX_FACES, so that exact=None picks the grid.
+# The box lists at most 48 faces per leaf, so that its cells are split into octrees (3 levels,
+# with coarse leaves beyond the band); the torus keeps the default (no split).
 _BOX_TM = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
 for _ in range(4):  # flat 1:4 splits keep the edges sharp: 3072 faces
     _BOX_TM = _BOX_TM.subdivide()
-GBOX = Mesh.from_trimesh(_BOX_TM, **POSE)
+GBOX = Mesh.from_trimesh(_BOX_TM, max_candidates=48, **POSE)
 _TOR_TM = trimesh.creation.torus(
     major_radius=0.15, minor_radius=0.05, major_sections=96, minor_sections=24
 )
@@ -126,6 +128,10 @@ def test_grid_path_is_chosen_for_large_meshes():
     assert len(GBOX.faces) > 2048 and GBOX.n_candidates < len(GBOX.faces)
     assert GBOX.band == 0.02 and GBOX.cell == pytest.approx(0.01)
     assert "exact=False" in repr(GBOX)
+    box, tor = GBOX.grid_stats, GTOR.grid_stats
+    assert box["depth"] >= 2 and box["n_coarse_leaves"] > 0 and GBOX.n_candidates <= 48
+    assert tor["depth"] == 0 and GTOR.n_candidates <= GTOR.max_candidates == 256
+    assert box["cache"] == "off" and ALL["mesh"].grid_stats is None
 
 
 @pytest.mark.parametrize("name", GRID)

@@ -32,7 +32,9 @@ __all__ = [
 ]
 
 _ORTHO_TOL = 1e-6
-_COMPILED = ("_sdf_jit", "_sdf_batch_fn", "_normal_jit", "_normal_batch_fn")
+# per-instance caches, never pickled or copied: the pytree aux token, device copies of the leaves
+# (per x64 mode), the leaves of an instance rebuilt from a pytree (tracers under jit)
+_CACHES = ("_aux", "_device", "_leaves")
 
 
 def numpy_rng(key: Any) -> np.random.Generator:
@@ -71,17 +73,57 @@ def _points(X: ArrayLike) -> jax.Array:
     return X
 
 
-def _bucketed(fn, X: jax.Array) -> jax.Array:
-    """Applies a jitted batch function to concrete X padded to a power-of-two length.
+def _bucketed(fn, shape: Shape, X: jax.Array) -> jax.Array:
+    """Applies a jitted batch function ``fn(shape, X, batch)`` to X padded to a power of two.
 
     Eager calls with many different N then share a few compiled programs; traced inputs (inside
     a user's ``jit``) are passed through unpadded.
     """
     n = X.shape[0]
     if isinstance(X, jax.core.Tracer) or n == 0:
-        return fn(X)
+        return fn(shape, X, shape._batch_size(max(n, 1)))
     size = max(16, 1 << (n - 1).bit_length())
-    return fn(jnp.concatenate([X, jnp.zeros((size - n, 3), X.dtype)]))[:n]
+    X = jnp.concatenate([X, jnp.zeros((size - n, 3), X.dtype)])
+    return fn(shape, X, shape._batch_size(size))[:n]
+
+
+def _map_points(fn, X: jax.Array, batch: int | None) -> jax.Array:
+    """``vmap(fn)(X)``, or ``lax.map`` over chunks of ``batch`` points (bounded temporaries)."""
+    return jax.vmap(fn)(X) if batch is None else jax.lax.map(fn, X, batch_size=batch)
+
+
+@jax.jit
+def _sdf_one(shape: Shape, x: jax.Array) -> jax.Array:
+    return shape._sdf_world(x)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _sdf_many(shape: Shape, X: jax.Array, batch: int | None) -> jax.Array:
+    return _map_points(shape._with_dtype(float_dtype(X))._sdf_world, X, batch)
+
+
+@jax.jit
+def _normal_one(shape: Shape, x: jax.Array) -> jax.Array:
+    return shape._normal_world(x)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _normal_many(shape: Shape, X: jax.Array, batch: int | None) -> jax.Array:
+    return _map_points(shape._with_dtype(float_dtype(X))._normal_world, X, batch)
+
+
+class _Aux:
+    """The static half of a shape's pytree: the instance's host-side state.
+
+    Equal (and hashing) by identity, so that a jitted function compiles once per shape instance,
+    as it did when shapes were static arguments; every copy unflattened from the tree (under
+    ``jit`` the tracer-holding instances) carries the same token.
+    """
+
+    __slots__ = ("state", "keys")
+
+    def __init__(self, state: dict[str, Any], keys: tuple[str, ...]):
+        self.state, self.keys = state, keys
 
 
 def check_positive(value: ArrayLike, name: str, shape: tuple[int, ...] = ()) -> np.ndarray:
@@ -193,9 +235,67 @@ class Shape:
         object.__setattr__(self, "rotation", frozen_array(rot))
         self._validate()
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        jax.tree_util.register_pytree_node(cls, cls._tree_flatten, cls._tree_unflatten)
+
     def __getstate__(self) -> dict[str, Any]:
-        # pickle / copy without the per-instance compiled functions (rebuilt on first use)
-        return {k: v for k, v in self.__dict__.items() if k not in _COMPILED}
+        # pickle / copy without the per-instance caches (rebuilt on first use)
+        return {k: v for k, v in self.__dict__.items() if k not in _CACHES}
+
+    # -- the pytree: array tables are leaves, everything else is static --------------------------
+    def _host_leaves(self) -> dict[str, np.ndarray]:
+        """The arrays that travel as pytree leaves (a mesh's tables); none for closed forms."""
+        return {}
+
+    def _device_leaves(self) -> dict[str, jax.Array]:
+        """The leaves: the ones this instance was rebuilt with (tracers under ``jit``), or device
+        copies of ``_host_leaves`` made once per x64 mode (float64 tables become float32 when
+        x64 is off, as ``jnp.asarray`` makes them)."""
+        if "_leaves" in self.__dict__:
+            return self._leaves
+        cache = self.__dict__.get("_device")
+        if cache is None:
+            cache = {}
+            object.__setattr__(self, "_device", cache)
+        x64 = bool(jax.config.jax_enable_x64)
+        if x64 not in cache:
+            cache[x64] = {k: jnp.asarray(v) for k, v in self._host_leaves().items()}
+        return cache[x64]
+
+    def _tree_flatten(self):
+        leaves = self._device_leaves()
+        aux = self.__dict__.get("_aux")
+        if aux is None:
+            state = {k: v for k, v in self.__dict__.items() if k not in _CACHES}
+            aux = _Aux(state, tuple(sorted(leaves)))
+            object.__setattr__(self, "_aux", aux)
+        return tuple(leaves[k] for k in aux.keys), aux
+
+    @classmethod
+    def _tree_unflatten(cls, aux: _Aux, leaves) -> Shape:
+        new = object.__new__(cls)
+        new.__dict__.update(aux.state)
+        new.__dict__["_aux"] = aux
+        new.__dict__["_leaves"] = dict(zip(aux.keys, leaves, strict=True))
+        return new
+
+    def _with_dtype(self, dtype: Any) -> Shape:
+        """This shape with its floating leaves cast to ``dtype`` (once per batch call, not per
+        point); without leaves, the shape itself."""
+        leaves = self._device_leaves()
+        if not leaves:
+            return self
+        cast = {
+            k: v.astype(dtype) if jnp.issubdtype(v.dtype, jnp.floating) else v
+            for k, v in leaves.items()
+        }
+        _, aux = self._tree_flatten()
+        return type(self)._tree_unflatten(aux, [cast[k] for k in aux.keys])
+
+    def _batch_size(self, n: int) -> int | None:
+        """Points per ``lax.map`` chunk of the batched functions, or None for one ``vmap``."""
+        return None
 
     # -- to be provided by subclasses -------------------------------------------------------------
     def _validate(self) -> None:
@@ -215,7 +315,9 @@ class Shape:
         """World points (..., 3) to body-frame points (..., 3): ``R.T @ (x - position)``."""
         x = jnp.asarray(x)
         dt = float_dtype(x)
-        return (x.astype(dt) - jnp.asarray(self.position, dt)) @ jnp.asarray(self.rotation, dt)
+        d = x.astype(dt) - jnp.asarray(self.position, dt)
+        # multiply-sums, not a matmul: a 3x3 dot is a library call on XLA:CPU (and unfused)
+        return jnp.sum(d[..., :, None] * jnp.asarray(self.rotation, dt), axis=-2)
 
     def sdf(self, x: ArrayLike) -> jax.Array:
         """Signed distance at one world point.
@@ -229,15 +331,11 @@ class Shape:
         Returns:
             () signed distance, same dtype as ``x``; negative inside, positive outside.
         """
-        return self._sdf_jit(_point(x))
+        return _sdf_one(self, _point(x))
 
     def _sdf_world(self, x: jax.Array) -> jax.Array:
         x = x.astype(float_dtype(x))
         return self._sdf_local(self.to_body(x)).astype(x.dtype)
-
-    @functools.cached_property
-    def _sdf_jit(self):
-        return jax.jit(self._sdf_world)
 
     def sdf_batch(self, X: ArrayLike) -> jax.Array:
         """Signed distances (N,) at world points ``X`` (N, 3) (a jitted ``vmap`` of ``sdf``).
@@ -245,35 +343,23 @@ class Shape:
         Eager calls pad N to a power of two (at least 16) so that varying batch sizes reuse a few
         compiled programs.
         """
-        return _bucketed(self._sdf_batch_fn, _points(X))
-
-    @functools.cached_property
-    def _sdf_batch_fn(self):
-        return jax.jit(jax.vmap(self._sdf_world))
+        return _bucketed(_sdf_many, self, _points(X))
 
     def normal(self, x: ArrayLike) -> jax.Array:
         """Unit outward normal (3,) at ``x`` (3,): the normalised ``jax.grad`` of ``sdf``.
 
         Where the gradient vanishes (e.g. the centre of a sphere) the zero vector is returned.
         """
-        return self._normal_jit(_point(x))
+        return _normal_one(self, _point(x))
 
     def _normal_world(self, x: jax.Array) -> jax.Array:
         g = jax.grad(self._sdf_world)(x.astype(float_dtype(x)))
         n = safe_norm(g)
         return g / jnp.where(n > 0, n, 1)
 
-    @functools.cached_property
-    def _normal_jit(self):
-        return jax.jit(self._normal_world)
-
     def normal_batch(self, X: ArrayLike) -> jax.Array:
         """Unit outward normals (N, 3) at world points ``X`` (N, 3)."""
-        return _bucketed(self._normal_batch_fn, _points(X))
-
-    @functools.cached_property
-    def _normal_batch_fn(self):
-        return jax.jit(jax.vmap(self._normal_world))
+        return _bucketed(_normal_many, self, _points(X))
 
     def sample_surface(self, n: int, key: Any = None) -> np.ndarray:
         """Points on the surface, uniform by area, deterministic given the key (host-side numpy).

@@ -2,7 +2,8 @@
 
 The probe moves along a plan's reference and is projected back onto the true surface through
 its signed distance function -- the ideal of what the compliant controller does. Everything here
-is a pure JAX function of the world (the :class:`~jaxgpis.shapes.Shape`, static) and numbers:
+is a pure JAX function of the world (the :class:`~jaxgpis.shapes.Shape`, a pytree: a mesh's
+tables are arguments of the compiled programs, not constants baked into them) and numbers:
 
 * :func:`slide_step`, :func:`project_to_surface`, :func:`approach` -- the geometry;
 * :func:`greedy_slide` and :func:`path_slide` -- jitted sliding segments executing a
@@ -111,8 +112,9 @@ def _trace(shape: Shape, o, d, max_distance, tol: float = 1e-6, iters: int = 512
     return hit, t
 
 
-# compiled once per shape (an eager while_loop would trace and compile on every call)
-_trace_jit = jax.jit(_trace, static_argnums=(0, 4, 5))
+# compiled once per shape (an eager while_loop would trace and compile on every call); the shape
+# is a pytree argument, so a mesh's tables are inputs of the program, not constants in it
+_trace_jit = jax.jit(_trace, static_argnums=(4, 5))
 
 
 def observe_contact(state: GPISState, shape: Shape, p, normals: str, magnitude: float):
@@ -211,7 +213,7 @@ def _advance(loop: _Loop, shape, p_new, d, spacing, normals, magnitude, waypoint
 
 @partial(
     jax.jit,
-    static_argnames=("shape", "acquisition", "max_steps", "normals", "magnitude"),
+    static_argnames=("acquisition", "max_steps", "normals", "magnitude"),
 )
 def greedy_slide(
     slide: Slide,
@@ -248,7 +250,7 @@ def greedy_slide(
     return c.slide, c.path, c.count
 
 
-@partial(jax.jit, static_argnames=("shape", "max_steps", "normals", "magnitude"))
+@partial(jax.jit, static_argnames=("max_steps", "normals", "magnitude"))
 def path_slide(
     slide: Slide,
     waypoints,
@@ -324,6 +326,7 @@ class GreedyRun(NamedTuple):
 
 
 def _greedy_run_impl(
+    shape,
     param_leaves,
     direction,
     offset,
@@ -332,7 +335,6 @@ def _greedy_run_impl(
     spacing,
     free_min_distance,
     *,
-    shape,
     capacity,
     max_steps,
     n_free,
@@ -380,21 +382,29 @@ def _greedy_program(**static):
     """The jitted run for one set of static settings, with a batching rule: under ``vmap`` on
     XLA:CPU the runs of a batch execute one after another (``lax.map``), because batched LAPACK
     solves can deadlock the CPU thread pool (jaxlib 0.10.2, as many batched calls at once as
-    there are cores); on other backends it is the ordinary ``vmap``."""
+    there are cores); on other backends it is the ordinary ``vmap``. The shape is the first
+    argument (a pytree): an unbatched shape is shared by every run, not broadcast."""
     run = functools.partial(_greedy_run_impl, **static)
     batched = jax.custom_batching.custom_vmap(run)
 
     @batched.def_vmap
-    def _rule(axis_size, in_batched, *args):
-        args = jax.tree.map(
-            lambda b, x: x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x))),
-            list(in_batched),
-            list(args),
-        )
+    def _rule(axis_size, in_batched, shape, *args):
+        def bcast(b, x):
+            return x if b else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+
+        shape_batched = any(jax.tree.leaves(in_batched[0]))
+        if shape_batched:  # one shape per run (same structure): broadcast it like the numbers
+            shape = jax.tree.map(bcast, in_batched[0], shape)
+        args = jax.tree.map(bcast, list(in_batched[1:]), list(args))
+
+        def one(a):
+            return run(a[0], *a[1]) if shape_batched else run(shape, *a)
+
+        every = (shape, tuple(args)) if shape_batched else tuple(args)
         if jax.default_backend() == "cpu":
-            out = jax.lax.map(lambda a: run(*a), tuple(args))
+            out = jax.lax.map(one, every)
         else:
-            out = jax.vmap(run)(*args)
+            out = jax.vmap(one)(every)
         return out, jax.tree.map(lambda _: True, out)
 
     return jax.jit(batched)
@@ -431,7 +441,7 @@ def greedy_run(
         runs.travel, runs.state.n      # (3,) each
 
     Args:
-        shape: the true object (static).
+        shape: the true object (a pytree argument: compiled once per shape instance).
         params: GPIS hyperparameters (the paper's by default; traceable leaves).
         start_direction: ``(3,)`` direction in which the object lies (traceable).
         budget: travel after the first contact (m).
@@ -478,7 +488,6 @@ def greedy_run(
     leaves, tree = jax.tree.flatten(params.cast(dtype))
     program = _greedy_program(
         param_tree=tree,
-        shape=shape,
         capacity=int(capacity),
         max_steps=int(max_steps),
         n_free=n_free,
@@ -488,6 +497,7 @@ def greedy_run(
         margin=float(margin),
     )
     return program(
+        shape,
         leaves,
         as_f(start_direction),
         as_f(start_offset),

@@ -83,7 +83,7 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
 
 
 _add_jit = jax.jit(gpis.add)
-_contact_jit = jax.jit(ideal.observe_contact, static_argnums=(1, 3, 4))
+_contact_jit = jax.jit(ideal.observe_contact, static_argnums=(3, 4))
 
 
 class Recorder:
@@ -362,7 +362,7 @@ _set_prior_jit = jax.jit(lambda state, prior: gpis.set_prior(state, prior))
 _HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
 _approach_jit = jax.jit(
     lambda o, d, r, sp, fm, *, shape, n_max: ideal.approach(shape, o, d, r, sp, fm, n_max),
-    static_argnames=("shape", "n_max"),
+    static_argnames=("n_max",),
 )
 
 
