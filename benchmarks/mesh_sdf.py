@@ -197,7 +197,8 @@ def bench_sim(mesh: shapes.Mesh, P: np.ndarray, args, bench: Bench) -> dict:
             t0 = time.perf_counter()
             jax.block_until_ready(fn(m))
             row[f"{path}_first_call_s"] = time.perf_counter() - t0
-        g, e = interleaved([lambda _: fn(mesh), lambda _: fn(exact)], None, args.repeats)
+        pair = [lambda _, f=fn: f(mesh), lambda _, f=fn: f(exact)]
+        g, e = interleaved(pair, None, args.repeats)
         row.update(grid_s=g, exact_s=e, speedup=e.median / g.median)
         per = len(P) if label == "project_to_surface" else 1
         bench.progress(

@@ -13,6 +13,9 @@ a rotation matrix *world_from_body*; a world point ``x`` maps to the body frame 
   ``Ellipsoid`` (closest point by bisection on the Lagrange multiplier, exact to rounding) and
   ``Mesh`` (exact point-triangle distances, sign from the generalised winding number; on large
   meshes exact within ``band`` of the surface and grid-interpolated farther away).
+* every shape is a pytree: a mesh's tables are its leaves (device arrays), everything else is
+  static (by identity of the instance), so jitted functions take shapes as arguments without
+  compiling the tables into their programs (``jaxgpis.sim`` does).
 * ``sample_surface(n, key)`` runs on the host (numpy) and returns world points (n, 3), float64,
   uniformly distributed by area and deterministic given the key.
 * ``bounds(margin)`` is the exact world axis-aligned bounding box (2, 3); ``characteristic_size``
@@ -24,7 +27,9 @@ a rotation matrix *world_from_body*; a world point ``x`` maps to the body frame 
 The package: ``base`` (the ``Shape`` base class, host-side sampling helpers, ``numpy_rng``),
 ``primitives`` (Box, Sphere, Cylinder, Ellipsoid, Torus), ``bowl`` (Bowl), ``mesh`` (Mesh: exact
 brute force for small meshes, a distance grid with exact refinement near the surface for large
-ones) and ``ycb`` (``ycb(name)``: YCB objects as meshes, the optional ``[ycb]`` extra).
+ones), ``mesh_grid`` (that grid: octrees of candidate faces, its build and disk cache),
+``triangles`` (point-triangle kernels) and ``ycb`` (``ycb(name)``: YCB objects as meshes, the
+optional ``[ycb]`` extra).
 """
 
 from jaxgpis.shapes.base import Shape, numpy_rng

@@ -6,6 +6,15 @@ single-point and batched ``sdf`` / ``normal`` (batches padded to power-of-two bu
 ``sample_surface``, ``bounds`` and ``characteristic_size``. The host-side helpers here
 (``check_positive``, ``frozen_array``, ``sample_mixture``, ``rejection_sample``, ``numpy_rng``)
 are shared by the primitives, the bowl and the mesh.
+
+Every shape is a pytree (each subclass is registered): the leaves are the arrays a subclass lists
+in ``_host_leaves`` (a mesh's tables; none for the closed forms), as device arrays made once per
+x64 mode; the static part is the instance's host state, equal by identity of the instance. So a
+shape can be passed to a jitted function as an argument: a mesh's tables are then inputs of the
+compiled program instead of constants in it, and the program is compiled once per shape
+instance (as it was when shapes were static arguments; they are still hashable and can be).
+The jitted ``sdf`` / ``normal`` functions are shared by all shapes and take the shape as their
+first argument.
 """
 
 from __future__ import annotations
@@ -322,8 +331,10 @@ class Shape:
     def sdf(self, x: ArrayLike) -> jax.Array:
         """Signed distance at one world point.
 
-        Eager calls run a per-instance jitted function (compiled once per dtype); under an outer
-        ``jit`` / ``vmap`` / ``grad`` it is inlined.
+        Eager calls run a jitted function of the shape (a pytree argument) and the point,
+        compiled once per shape instance and dtype; under an outer ``jit`` / ``vmap`` / ``grad``
+        it is traced along (pass the shape as an argument of the outer ``jit``: a closed-over
+        mesh's tables become constants of its program).
 
         Args:
             x: (3,) world point (float32 or float64; integers are promoted).

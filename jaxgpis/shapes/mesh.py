@@ -2,8 +2,10 @@
 
 ``Mesh`` takes vertices and faces (or a file or ``trimesh.Trimesh``), checks that the surface is
 closed and consistently oriented, and evaluates the exact distance to the nearest triangle with
-the sign from the generalised winding number. trimesh is needed only for files and conversions
-(the ``[mesh]`` extra).
+the sign from the generalised winding number (small meshes), or the grid index of
+:mod:`jaxgpis.shapes.mesh_grid` (large meshes: exact within a band of the surface). The
+point-triangle kernels are in :mod:`jaxgpis.shapes.triangles`. trimesh is needed only for files
+and conversions (the ``[mesh]`` extra).
 """
 
 from __future__ import annotations
@@ -66,20 +68,30 @@ class Mesh(Shape):
     * exact (``exact=True``; the default for meshes of at most ``EXACT_MAX_FACES`` faces): the
       distance to the nearest of all F triangles (O(F) per query) with the sign from the
       generalised winding number. ``sdf_exact`` / ``sdf_exact_batch`` always take this path.
-    * grid (``exact=False``; the default for larger meshes): ``build_distance_grid`` runs once at
-      construction. A query in a *band* cell (every point within ``band`` of the surface lies in
-      one) takes the exact distance over the cell's K candidate faces, which provably include
-      the nearest one, with the sign from the angle-weighted pseudo normal of the closest
-      feature: exact to rounding, like the exact path. Elsewhere in the grid it is the trilinear
-      interpolant of the node distances (within about ``cell`` of the true distance, right sign);
-      outside the grid ``|x - clamp(x)| + sdf(clamp(x))``, clamping to the grid box: continuous,
-      and an upper bound on the distance within about ``cell``. At the band's outer edge (a
-      distance of at least ``band``) the value jumps by at most that interpolation error.
+    * grid (``exact=False``; the default for larger meshes): ``mesh_grid.build_index`` runs once
+      at construction (or reads the disk cache, ``mesh_grid.cache_dir``). Every point within
+      ``band`` of the surface lies in an *exact leaf* of the octree below its grid cell; a query
+      there takes the exact distance over a window of ``n_candidates`` (K <= ``max_candidates``,
+      default 256) faces that provably include the nearest one, with the sign from the
+      angle-weighted pseudo normal of the closest feature: exact to rounding, like the exact
+      path. Elsewhere in the grid it is the trilinear interpolant of the node distances (within
+      ``(1 + sqrt 3) cell`` of the true distance by construction, measured within 0.35 cell on
+      the YCB objects, with the right sign); outside the grid ``|x - clamp(x)| +
+      sdf(clamp(x))``, clamping to the grid box: continuous, and an upper bound on the distance
+      within that error. At the edge of the exact region (a distance of at least ``band``) the
+      value jumps by at most that interpolation error.
 
     The gradient is the unit vector from the closest surface point (the outward normal of the
     distance field); within ``100 eps * size`` of the surface, where that direction is
     ill-conditioned, it is the nearest face's normal. Off the band (grid path) it is the
     gradient of the interpolant.
+
+    A ``Mesh`` is a pytree whose leaves are its tables (the face data of the exact path and the
+    grid's), so a jitted function that takes the mesh as an argument gets them as inputs, not
+    as constants compiled into its program (a function that closes over a mesh does embed them:
+    pass it as an argument). The leaves are device arrays made once per x64 mode and shared
+    by ``posed`` copies; everything else (pose, sizes) is static, compared by identity of the
+    instance, so a program compiles once per mesh instance, as with a static argument.
 
     Attributes:
         vertices: (V, 3) float64 body-frame vertices.
@@ -87,6 +99,9 @@ class Mesh(Shape):
         exact: the evaluation path (None: exact iff F <= ``EXACT_MAX_FACES``); becomes a bool.
         band: distance from the surface within which the grid path is exact (default 0.02).
         cell: the grid spacing (default ``band / 2``, at least the longest extent / 160).
+        max_candidates: faces listed at most per octree leaf (grid path; default
+            ``mesh_grid.MAX_CANDIDATES``): a query's cost follows it, the tables' size and the
+            build time follow its inverse.
     """
 
     vertices: ArrayLike

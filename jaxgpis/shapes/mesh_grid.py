@@ -1,17 +1,22 @@
 """The acceleration index of a large mesh's SDF: a distance grid over per-cell octrees of faces.
 
-``build_distance_grid`` (host, numpy + jitted float64 kernels) covers the mesh's bounding box
-plus a margin with cubic cells. Every *band* cell (one that may hold a point within ``band`` of
-the surface) is the root of a small octree whose leaves each list the faces that can hold the
-closest surface point of some point in the leaf; leaves are split until they list at most
-``max_candidates`` faces (or ``max_depth`` levels). The lists are stored back to back (CSR), and a
-query reads a fixed window of ``K`` (the longest list) entries from its leaf's start: the
-entries past the leaf's own list belong to other leaves, which only adds faces to the minimum, so
-the window needs no mask. Elsewhere the SDF is the trilinear interpolant of signed node
-distances.
+``build_distance_grid`` (host: numpy and jitted float64 kernels of one compiled size) covers the
+mesh's bounding box plus ``band + 3 cell`` with cubic cells. Every *band* cell (one that may hold
+a point within ``band`` of the surface) is the root of an octree whose *exact* leaves each list
+the faces that can hold the closest surface point of some point in the leaf; a leaf listing more
+than ``max_candidates`` faces is split into 8 (down to ``max_depth`` levels), and a leaf that
+holds no point within ``band`` is *coarse* (no list). The lists are stored back to back (CSR),
+and a query reads a fixed window of ``K`` (the longest list) entries from its leaf's start: the
+entries past the leaf's own list belong to other leaves, which only adds faces to the minimum,
+so the window needs no mask, and every query of a batch does the same work. Elsewhere the SDF
+is the trilinear interpolant of signed node distances: exact at the band cells' corners, upper
+bounds within ``cell`` at the other nodes; the interpolant is within ``(1 + sqrt 3) cell`` of
+the distance (measured: 0.35 cell) and has its sign.
 
 ``grid_sdf`` evaluates it for one body-frame point, written for ``jit``/``vmap``/``grad``: the
-tables are the arguments it is given (the ``Mesh``'s pytree leaves), never constants.
+tables are the arguments it is given (the ``Mesh``'s pytree leaves), never constants. The
+distances of the window use ``triangles.frame_dist2`` (per-face frames: about 60 flops and no
+division per face).
 
 Candidate culling (a face can be the nearest one for a point of box B only if it comes within
 ``U(B)`` of B, with ``U(B)`` an upper bound on the distance anywhere in B): the lower bound of a
@@ -19,7 +24,13 @@ face is the largest of (its distance from B's centre) - (B's half diagonal), the
 B and the face's bounding box, and the distance between B and the face's plane; ``U(B)`` is the
 least of the parent's, (the nearest face's distance from the centre) + (the half diagonal) and
 the farthest corner's distance from that nearest face (the distance to one face is convex, so its
-maximum over B is at a corner). Children are culled from their parent's list.
+maximum over B is at a corner). The band cells are found coarse to fine over blocks of 2^L cells
+and children are culled from their parent's list, so no pair is tested twice at one level.
+
+``build_index`` adds the face data a query reads and a disk cache (``cache_dir``): one ``.npz``
+per mesh and settings, keyed by the sha256 of the vertices, faces, settings and this module's
+source, written atomically (temporary file, fsync, rename), checked structurally when read
+(a damaged or foreign file is rebuilt, never trusted).
 """
 
 from __future__ import annotations
@@ -40,6 +51,7 @@ from jaxgpis.numerics import safe_norm
 from jaxgpis.shapes.triangles import (
     PAIR_CHUNK,
     closest_point_feature,
+    face_table,
     frame_dist2,
     frame_table,
     padded_chunk,
@@ -74,29 +86,28 @@ MAX_DEPTH = 5
 
 
 @jax.jit
-def _bounds_kernel(c, h, fr, flo, fhi):
+def _bounds_kernel(c, h, table, fi):
     """Lower bounds and centre distances of (box, face) pairs (float64; see the module doc):
-    box centres ``c`` (M, 3) and half edges ``h`` (M,), the faces' frames ``fr`` (M, 18) and
-    bounding boxes ``flo``, ``fhi`` (M, 3)."""
-    f = fr.T
-    d = jnp.sqrt(frame_dist2(c.T, f))
+    box centres ``c`` (M, 3) and half edges ``h`` (M,), faces ``fi`` (M,) of ``table`` (F, 24),
+    rows of the frame (``frame_table``) and the bounding box (lower, upper corner)."""
+    f = table[fi]
+    d = jnp.sqrt(frame_dist2(c.T, f[:, :18].T))
     sph = d - jnp.sqrt(3.0) * h
     hb = h[:, None]
-    gap = jnp.maximum(jnp.maximum(flo - (c + hb), (c - hb) - fhi), 0)
-    n = fr[:, 9:12]
-    plane = jnp.abs(jnp.sum(n * (c - fr[:, 0:3]), 1)) - h * jnp.sum(jnp.abs(n), 1)
+    gap = jnp.maximum(jnp.maximum(f[:, 18:21] - (c + hb), (c - hb) - f[:, 21:24]), 0)
+    n = f[:, 9:12]
+    plane = jnp.abs(jnp.sum(n * (c - f[:, 0:3]), 1)) - h * jnp.sum(jnp.abs(n), 1)
     return jnp.maximum(jnp.maximum(sph, jnp.sqrt(jnp.sum(gap * gap, 1))), plane), d
 
 
-def _pair_bounds(C, H, faces, bi, fi) -> tuple[np.ndarray, np.ndarray]:
+def _pair_bounds(C, H, table, bi, fi) -> tuple[np.ndarray, np.ndarray]:
     lb, d = np.empty(len(bi)), np.empty(len(bi))
-    bufs = [np.zeros((PAIR_CHUNK, *a.shape[1:])) for a in (C, H, *faces)]
+    bc, bh, bf = np.zeros((PAIR_CHUNK, 3)), np.zeros(PAIR_CHUNK), np.zeros(PAIR_CHUNK, np.int32)
     with jax.enable_x64(True):
         for s, e in pair_chunks(len(bi)):
-            b, f = bi[s:e], fi[s:e]
-            args = [padded_chunk(a, b, o) for a, o in zip((C, H), bufs[:2], strict=True)]
-            args += [padded_chunk(a, f, o) for a, o in zip(faces, bufs[2:], strict=True)]
-            lo, dist = _bounds_kernel(*args)
+            b = bi[s:e]
+            bf[: e - s], bf[e - s :] = fi[s:e], 0
+            lo, dist = _bounds_kernel(padded_chunk(C, b, bc), padded_chunk(H, b, bh), table, bf)
             lb[s:e], d[s:e] = np.asarray(lo)[: e - s], np.asarray(dist)[: e - s]
     return lb, d
 
@@ -214,7 +225,8 @@ def build_distance_grid(
     V, F = np.asarray(V, np.float64), np.asarray(F, np.int64)
     tri = V[F]
     nF = len(F)
-    faces = (frame_table(tri), tri.min(axis=1), tri.max(axis=1))
+    with jax.enable_x64(True):
+        faces = face_table(np.concatenate([frame_table(tri), tri.min(1), tri.max(1)], axis=1))
     tol = 1e-9 * cell
     lo, hi = V.min(axis=0), V.max(axis=0)
     shape = np.ceil((hi - lo) / cell + 2 * (band / cell + 3)).astype(int)
@@ -234,7 +246,7 @@ def build_distance_grid(
         counts, flat, U, lbmin = _filter(C, H, Up, starts, counts, flat, faces, tri, tol)
         starts = np.cumsum(counts) - counts
         ok = lbmin <= band + tol
-        idx, starts, counts, U = idx[ok], starts[ok], counts[ok], U[ok]
+        idx, starts, counts, U, lbmin = idx[ok], starts[ok], counts[ok], U[ok], lbmin[ok]
         if L == 0:
             break
         L -= 1
@@ -248,6 +260,9 @@ def build_distance_grid(
     lap("t_band")
     # -- octrees below the band cells: split heavy exact leaves ---------------------------------
     C, H = origin + (cells + 0.5) * cell, np.full(n_cells, cell / 2)
+    # a leaf may be coarse only in a cell the surface does not cross (its corners, which the
+    # interpolant reads, then have one sign; always so when band >= sqrt(3) cell)
+    clear, root = lbmin > tol, np.arange(n_cells)
     child = [np.full(n_cells, -1, np.int64)]
     lists = [(starts, counts, flat)]
     depth, n_nodes = 0, n_cells
@@ -262,9 +277,10 @@ def build_distance_grid(
         C = (C[heavy][:, None, :] + (2 * _CORNERS[None] - 1) * H.reshape(-1, 8, 1)).reshape(-1, 3)
         s0, c0, f0 = lists[-1]
         s8, c8 = np.repeat(s0[heavy], 8), np.repeat(c0[heavy], 8)
+        root = np.repeat(root[heavy], 8)
         levels.append((-depth, len(C), int(c8.sum())))
         cnt, fl, U, lbmin = _filter(C, H, np.repeat(U[heavy], 8), s8, c8, f0, faces, tri, tol)
-        coarse = lbmin > band + tol
+        coarse = (lbmin > band + tol) & clear[root]
         fl, cnt = fl[np.repeat(~coarse, cnt)], np.where(coarse, 0, cnt)
         child.append(np.where(coarse, -2, -1))
         lists.append((np.cumsum(cnt) - cnt, cnt, fl))

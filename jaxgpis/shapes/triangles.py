@@ -22,6 +22,7 @@ __all__ = [
     "frame_table",
     "PAIR_CHUNK",
     "pair_chunks",
+    "face_table",
     "padded_chunk",
     "pair_dist2",
     "pseudo_normals",
@@ -177,12 +178,12 @@ def winding_number(p: jax.Array, g: dict[str, jax.Array], xp=jnp) -> jax.Array:
 
 
 @jax.jit
-def _pair_kernel(p: jax.Array, t: jax.Array) -> jax.Array:
-    return tri_dist2(p.T, tri_geom(*t.transpose(1, 2, 0)))
+def _pair_kernel(p: jax.Array, table: jax.Array, fi: jax.Array) -> jax.Array:
+    return tri_dist2(p.T, tri_geom(*table[fi].transpose(1, 2, 0)))
 
 
 PAIR_CHUNK = 1 << 16
-"""Pairs per call of the host-side float64 kernels (one compiled size for every mesh)."""
+"""Pairs per call of the host-side float64 kernels."""
 
 
 def pair_chunks(n: int) -> list[tuple[int, int]]:
@@ -191,25 +192,34 @@ def pair_chunks(n: int) -> list[tuple[int, int]]:
 
 
 def padded_chunk(a: np.ndarray, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """``a[rows]`` (float64) padded to ``PAIR_CHUNK`` rows, written into ``out`` if given (the
-    gather runs on the host, so the compiled kernels do not depend on the mesh's size)."""
+    """``a[rows]`` padded to ``PAIR_CHUNK`` rows, written into ``out`` if given."""
     if out is None:
-        out = np.zeros((PAIR_CHUNK, *a.shape[1:]))
+        out = np.zeros((PAIR_CHUNK, *a.shape[1:]), a.dtype)
     np.take(a, rows, axis=0, out=out[: len(rows)])
     return out
+
+
+def face_table(a: np.ndarray, minimum: int = 1 << 14) -> jax.Array:
+    """Per-face rows ``a`` (F, ...) as a float64 device array padded (copies of the first row)
+    to ``max(minimum, 2^k)`` rows: the kernels gather from it, and meshes of up to ``minimum``
+    faces share one compiled program."""
+    size = max(minimum, 1 << max(0, len(a) - 1).bit_length())
+    return jnp.asarray(np.concatenate([a, np.repeat(a[:1], size - len(a), axis=0)]), jnp.float64)
 
 
 def pair_dist2(P: np.ndarray, tri: np.ndarray, pi: np.ndarray, fi: np.ndarray) -> np.ndarray:
     """Squared distances (M,) from points ``P[pi]`` to triangles ``tri[fi]`` (float64, host).
 
-    Runs a jitted kernel in float64 on chunks padded to ``PAIR_CHUNK`` pairs (one compiled
-    program, whatever the mesh and the number of pairs).
+    Runs a jitted kernel in float64 on chunks padded to ``PAIR_CHUNK`` pairs that gathers the
+    faces from a ``face_table`` (one compiled program for meshes of up to 2^14 faces).
     """
     out = np.empty(len(pi))
-    bp, bt = np.zeros((PAIR_CHUNK, 3)), np.zeros((PAIR_CHUNK, 3, 3))
+    bp, bf = np.zeros((PAIR_CHUNK, 3)), np.zeros(PAIR_CHUNK, np.int32)
     with jax.enable_x64(True):
+        table = face_table(tri)
         for s, e in pair_chunks(len(pi)):
-            d2 = _pair_kernel(padded_chunk(P, pi[s:e], bp), padded_chunk(tri, fi[s:e], bt))
+            bf[: e - s], bf[e - s :] = fi[s:e], 0
+            d2 = _pair_kernel(padded_chunk(P, pi[s:e], bp), table, bf)
             out[s:e] = np.asarray(d2)[: e - s]
     return out
 
