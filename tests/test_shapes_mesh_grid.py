@@ -6,6 +6,8 @@ sign). The meshes are the ones of tests/test_shapes_mesh.py (built once per sess
 tests build a 12-face box on a coarse grid.
 """
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -95,6 +97,36 @@ def test_shapes_are_pytrees_with_tables_as_arguments():
     assert all(u is v for u, v in zip(jax.tree.leaves(moved), leaves, strict=True))
     box = Box(size=(0.3, 0.2, 0.1), position=POS)
     assert float(f(box, x)) == pytest.approx(0.15, abs=1e-12) and len(traces) == 2
+
+
+def test_simulator_programs_capture_no_tables():
+    """JAX warns when a program captures more constants than ``jax_captured_constants_warn_bytes``:
+    the simulator's jitted ray cast and contact sensing on a mesh capture none of its tables (they
+    are arguments), while a function closing over the mesh does (the control)."""
+    limit = sum(x.nbytes for x in jax.tree.leaves(GBOX)) // 4
+    old = jax.config.jax_captured_constants_warn_bytes
+    jax.config.update("jax_captured_constants_warn_bytes", limit)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            hit, t = ideal.ray_cast(GBOX, POS + np.array([1.0, 0.0, 0.0]), (-1.0, 0.0, 0.0))
+        assert hit and not [w for w in caught if "constants were captured" in str(w.message)]
+        x = jnp.asarray(POS)
+        with pytest.warns(UserWarning, match="constants were captured"):
+            jax.jit(lambda p: GBOX.sdf(p)).lower(x)
+    finally:
+        jax.config.update("jax_captured_constants_warn_bytes", old)
+    assert t == pytest.approx(ref_box_hit(), abs=1e-6)
+
+
+def ref_box_hit() -> float:
+    """Ray from POS + (1, 0, 0) along -x to the posed 0.3 x 0.2 x 0.1 box (slab test)."""
+    from tests.test_shapes_base import ROT
+
+    o, d = np.array([1.0, 0.0, 0.0]) @ ROT, np.array([-1.0, 0.0, 0.0]) @ ROT  # body frame
+    h = np.array([0.15, 0.1, 0.05])
+    t1, t2 = (-h - o) / d, (h - o) / d
+    return float(np.max(np.minimum(t1, t2)))
 
 
 def test_grid_sdf_with_x64_disabled():
