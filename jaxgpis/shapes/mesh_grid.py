@@ -405,8 +405,9 @@ def _valid(g: dict[str, np.ndarray], n_faces: int) -> bool:
         ok = shape.shape == (3,) and g["values"].shape == tuple(shape + 1)
         ok &= (
             g["slot"].shape == tuple(shape)
-            and g["start"].shape == (n,)
+            and g["start"].shape == (n + 1,)
             and g["origin"].shape == (3,)
+            and bool(np.all(np.diff(g["start"]) >= 0))
         )
         ok &= g["candidates"].ndim == 1 and K >= 1 and int(g["depth"]) >= 0
         ok &= bool(np.all(np.isfinite(g["values"]))) and float(g["cell"]) > 0
