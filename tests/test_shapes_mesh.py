@@ -169,14 +169,20 @@ def test_grid_sdf_far_within_cell_and_right_sign(name, dtype):
 
 @pytest.mark.parametrize("name", GRID)
 def test_grid_gradient_is_exact_normal_near_surface(name, dtype):
+    """The gradient is the unit vector from the closest point: in float32 its rounding error
+    grows like eps |x| / d as the distance d from the surface shrinks (the direction of a short
+    vector), so the float32 tolerance has that term; float64 is exact to 1e-9."""
     mesh = GRID[name]
     X = near_points(mesh, 100, seed=32).astype(dtype)
     g = grad_batch(mesh, X)
     ref = padded(jax.jit(jax.vmap(jax.grad(mesh.sdf_exact))), X.astype(np.float64))
-    np.testing.assert_allclose(g, ref, atol=1e-4 if dtype == np.float32 else 1e-9)
+    d = np.abs(padded(mesh.sdf_batch, X.astype(np.float64)))[:, None]  # exact in the band
+    eps = np.finfo(dtype).eps * np.abs(X).max()
+    atol = 1e-4 + 10 * eps / d if dtype == np.float32 else 1e-9
+    assert np.all(np.abs(g - ref) <= atol)
     np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1, atol=1e-5)
     n = np.asarray(mesh.normal_batch(X))
-    np.testing.assert_allclose(n, ref, atol=1e-4 if dtype == np.float32 else 1e-9)
+    assert np.all(np.abs(n - ref) <= atol)
 
 
 def test_grid_newton_projection_in_jitted_loop():

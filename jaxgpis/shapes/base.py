@@ -269,7 +269,10 @@ class Shape:
             object.__setattr__(self, "_device", cache)
         x64 = bool(jax.config.jax_enable_x64)
         if x64 not in cache:
-            cache[x64] = {k: jnp.asarray(v) for k, v in self._host_leaves().items()}
+            # concrete device arrays even when first asked for inside a trace (a jitted function
+            # closing over the shape): they are cached, so they must not be that trace's tracers
+            with jax.ensure_compile_time_eval():
+                cache[x64] = {k: jnp.asarray(v) for k, v in self._host_leaves().items()}
         return cache[x64]
 
     def _tree_flatten(self):
