@@ -101,10 +101,12 @@ def test_mesh_batch_chunking():
 # ---- the grid path (distance grid + exact refinement within the band) ---------------------------
 # A finely subdivided box (sharp edges and corners test the pseudo-normal sign) and a torus (a
 # non-convex, smooth surface), both above EXACT_MAX_FACES, so that exact=None picks the grid.
+# The box lists at most 48 faces per leaf, so that its cells are split into octrees (3 levels,
+# with coarse leaves beyond the band); the torus keeps the default (no split).
 _BOX_TM = trimesh.creation.box(extents=(0.3, 0.2, 0.1))
 for _ in range(4):  # flat 1:4 splits keep the edges sharp: 3072 faces
     _BOX_TM = _BOX_TM.subdivide()
-GBOX = Mesh.from_trimesh(_BOX_TM, **POSE)
+GBOX = Mesh.from_trimesh(_BOX_TM, max_candidates=48, **POSE)
 _TOR_TM = trimesh.creation.torus(
     major_radius=0.15, minor_radius=0.05, major_sections=96, minor_sections=24
 )
@@ -126,6 +128,10 @@ def test_grid_path_is_chosen_for_large_meshes():
     assert len(GBOX.faces) > 2048 and GBOX.n_candidates < len(GBOX.faces)
     assert GBOX.band == 0.02 and GBOX.cell == pytest.approx(0.01)
     assert "exact=False" in repr(GBOX)
+    box, tor = GBOX.grid_stats, GTOR.grid_stats
+    assert box["depth"] >= 2 and box["n_coarse_leaves"] > 0 and GBOX.n_candidates <= 48
+    assert tor["depth"] == 0 and GTOR.n_candidates <= GTOR.max_candidates == 256
+    assert box["cache"] == "off" and ALL["mesh"].grid_stats is None
 
 
 @pytest.mark.parametrize("name", GRID)
@@ -163,14 +169,20 @@ def test_grid_sdf_far_within_cell_and_right_sign(name, dtype):
 
 @pytest.mark.parametrize("name", GRID)
 def test_grid_gradient_is_exact_normal_near_surface(name, dtype):
+    """The gradient is the unit vector from the closest point: in float32 its rounding error
+    grows like eps |x| / d as the distance d from the surface shrinks (the direction of a short
+    vector), so the float32 tolerance has that term; float64 is exact to 1e-9."""
     mesh = GRID[name]
     X = near_points(mesh, 100, seed=32).astype(dtype)
     g = grad_batch(mesh, X)
     ref = padded(jax.jit(jax.vmap(jax.grad(mesh.sdf_exact))), X.astype(np.float64))
-    np.testing.assert_allclose(g, ref, atol=1e-4 if dtype == np.float32 else 1e-9)
+    d = np.abs(padded(mesh.sdf_batch, X.astype(np.float64)))[:, None]  # exact in the band
+    eps = np.finfo(dtype).eps * np.abs(X).max()
+    atol = 1e-4 + 10 * eps / d if dtype == np.float32 else 1e-9
+    assert np.all(np.abs(g - ref) <= atol)
     np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1, atol=1e-5)
     n = np.asarray(mesh.normal_batch(X))
-    np.testing.assert_allclose(n, ref, atol=1e-4 if dtype == np.float32 else 1e-9)
+    assert np.all(np.abs(n - ref) <= atol)
 
 
 def test_grid_newton_projection_in_jitted_loop():
