@@ -349,14 +349,18 @@ def rollout_throughput(res: dict) -> str:
         cells.append(f"{min(comp):.0f}-{max(comp):.0f} s")
         rows.append(cells)
         c = x["c"]
+        # the PD ran as jitted calls (older results) or as HostPD's NumPy between mj_step1/2
+        host = "share_pd_host" in c
+        pd_share = c["share_pd_host" if host else "share_pd_calls"]
+        pd_us = c["pd_host_us_per_step" if host else "pd_call_us"]
         shares.append(
             [x["scene"]]
-            + [f"{100 * c[k]:.1f} %" for k in ("share_mj_step", "share_pd_calls")]
+            + [f"{100 * c['share_mj_step']:.1f} %", f"{100 * pd_share:.1f} %"]
             + [f"{100 * c[k]:.1f} %" for k in ("share_ik_calls", "share_slow_calls")]
-            + [f"{100 * c['share_python_glue']:.1f} %", f"{c['pd_call_us']:.0f} us"]
+            + [f"{100 * c['share_python_glue']:.1f} %", f"{pd_us:.0f} us"]
         )
-    shead = ["C loop: share of wall time", "mj_step", "1 kHz PD calls", "100 Hz IK calls"]
-    shead += ["5 Hz GP calls", "Python glue", "one PD call"]
+    shead = ["C loop: share of wall time", "mj_step", "1 kHz PD", "100 Hz IK calls"]
+    shead += ["5 Hz GP calls", "Python glue", "one PD step"]
     dtype = "float64" if cfg.get("x64") else "float32"
     what = (
         f"simulated seconds per wall second of {cfg['duration']:g} s runs, MJX vmap batches "
