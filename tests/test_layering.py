@@ -6,7 +6,7 @@ Layers (``docs/architecture.md``, "Layering"), lowest first:
   only each other;
 * ``acquisition`` and ``strategies.*`` import only the core and each other;
 * ``control.*`` imports only ``numerics`` and itself;
-* ``shapes.*`` imports only ``numerics`` and itself;
+* ``shapes.*`` imports only ``numerics``, ``io`` (atomic writes of its caches) and itself;
 * ``metrics`` imports the core and ``shapes``;
 * ``sim.*`` imports the core, ``acquisition``, ``strategies``, ``control``, ``shapes``, ``metrics``
   and ``sim``;
@@ -48,7 +48,11 @@ LAYERS = (
     ("core imports only core", CORE, CORE),
     ("acquisition/strategies import only core + themselves", DECIDE, CORE + DECIDE),
     ("control imports only numerics + control", CONTROL, ("jaxgpis.numerics",) + CONTROL),
-    ("shapes imports only numerics + shapes", SHAPES, ("jaxgpis.numerics",) + SHAPES),
+    (
+        "shapes imports only numerics, io + shapes",
+        SHAPES,
+        ("jaxgpis.numerics", "jaxgpis.io") + SHAPES,
+    ),
     ("metrics imports only core + shapes", METRICS, CORE + SHAPES + METRICS),
     (
         "sim imports only core, acquisition, strategies, control, shapes, metrics, sim",

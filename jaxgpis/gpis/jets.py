@@ -25,8 +25,10 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxgpis.gpis.factor import forward_solve
-from jaxgpis.gpis.predict import _guard, _point, kappa, normal_rtol, prior_at
+from jaxgpis.gpis.predict import kappa, normal_rtol, prior_at
 from jaxgpis.gpis.types import GPISState
+from jaxgpis.gpis.validate import check_points, params_ok
+from jaxgpis.numerics import nan_unless_finite
 
 __all__ = ["PointJets", "point_jets"]
 
@@ -61,7 +63,8 @@ def point_jets(state: GPISState, x: jax.Array) -> PointJets:
         A :class:`PointJets`. Jittable and vmappable over points (a batch of points becomes
         more columns of the same solve, see :mod:`jaxgpis.gpis.triangular`).
     """
-    x = _point(state, x, "point_jets")
+    x = check_points(x, state.dim, "point_jets", batch=False, name="x")
+    x = x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(state.dtype)
     p = state.params
     k = kappa(state, x)
     J = jax.jacfwd(lambda x: kappa(state, x))(x)  # (cap, d), zero in the padding
@@ -79,7 +82,8 @@ def point_jets(state: GPISState, x: jax.Array) -> PointJets:
     # argument as gpis.normal_rtol's, the threshold of gpis.normal up to its basis)
     terms = jnp.sqrt(jnp.dot(dm, dm)) + jnp.dot(jnp.abs(state.w), jnp.sqrt(jnp.sum(U * U, axis=1)))
     # NaN everywhere for a non-finite x or bad hyperparameters, as the predict functions
-    nan = _guard(state, x)
+    bad_params = jnp.where(params_ok(p), 0.0, jnp.nan).astype(x.dtype)
+    nan = nan_unless_finite(jnp.append(jnp.ravel(x), bad_params))
     n = _unit(g_mu, terms)
     return PointJets(
         mu + nan,

@@ -38,7 +38,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -47,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgpis.io import atomic_write
 from jaxgpis.numerics import safe_norm
 from jaxgpis.shapes.triangles import (
     PAIR_CHUNK,
@@ -437,20 +437,16 @@ def _load(path: Path, key: str, n_faces: int) -> tuple[dict, dict] | None:
 
 
 def _save(path: Path, key: str, g: dict, stats: dict) -> bool:
-    """Written atomically: a temporary file in the same folder, fsync'd, then renamed."""
+    """Written atomically (:func:`jaxgpis.io.atomic_write`: a temporary file beside it,
+    fsync'd, then renamed); False when the folder is not writable (the cache is optional)."""
+
+    def write(tmp: Path) -> None:  # tmp keeps the .npz suffix, so np.savez adds none
+        arrays = {k: g[k] for k in _ARRAYS}
+        np.savez(tmp, key=np.array(key), stats=np.array(json.dumps(stats)), **arrays)
+
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.tmp-", suffix=".npz")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, key=np.array(key), stats=np.array(json.dumps(stats)),
-                         **{k: g[k] for k in _ARRAYS})  # fmt: skip
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        atomic_write(path, write)
     except OSError:
         return False
     return True
