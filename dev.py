@@ -65,6 +65,9 @@ def main(argv: list[str]) -> int:
             # suite is ~13 min on one core of a 2-core machine, ~9 min on both
             run(PY, "-m", "pytest", "-q", "-n", "2", "--dist", "loadfile", *rest)
         elif task == "test-slow":
+            # XLA's default compiler pipeline, as users get it (the default suite compiles
+            # with the cheap one: tests/conftest.py _cheap_compiles)
+            os.environ.setdefault("JAXGPIS_TEST_XLA_OPT", "1")
             run(PY, "-m", "pytest", "-q", "-m", "slow", *rest)
         elif task == "lint":  # CI runs it before the tests; `test` itself does not lint
             run(PY, "-m", "ruff", "check", *LINTED, *rest)

@@ -39,6 +39,29 @@ def _share_compilations() -> None:
 
 _share_compilations()
 
+
+def _cheap_compiles() -> None:
+    """Compile the suite's programs with LLVM's cheap pipeline (about a third less CPU).
+
+    The default suite is mostly compilation: hundreds of small programs, each run for
+    milliseconds. ``--xla_backend_optimization_level=0`` and
+    ``--xla_llvm_disable_expensive_passes`` cut the CPU time of compile-bound files by 13-37 %
+    (measured on tests/test_gpis_prior.py, test_physics_guards.py, test_kinematic.py); the
+    numerics are IEEE either way (XLA:CPU does not enable fast math) and the tolerances are
+    unchanged. The slow suite (``python3 dev.py test-slow``) and the benchmarks use XLA's
+    default pipeline, as users do; ``JAXGPIS_TEST_XLA_OPT=1`` does here too.
+    """
+    if os.environ.get("JAXGPIS_TEST_XLA_OPT", "0") == "1":
+        return
+    flags = os.environ.get("XLA_FLAGS", "")
+    for flag in ("--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true"):
+        if flag.split("=")[0] not in flags:
+            flags = f"{flags} {flag}".strip()
+    os.environ["XLA_FLAGS"] = flags
+
+
+_cheap_compiles()
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)

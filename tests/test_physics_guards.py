@@ -143,7 +143,11 @@ def test_each_bound_is_flagged_and_frozen(guarded):
 
 def test_good_members_equal_their_single_runs(scene, guarded):
     cfgs, keys, res = guarded
-    for i, c in enumerate(cfgs):
+    # the good members next to the flagged ones (1: before the NaN jitter, 6: after the stall),
+    # the first good one, and the NaN member (its own run from the home pose); each single run
+    # costs seconds, so not all eight
+    for i in (0, 1, 2, 6):
+        c = cfgs[i]
         b = res.take(i)
         if i == 2:
             f, d0 = rollout_fn(scene, c)

@@ -48,7 +48,7 @@ def test_global_strategy_runs_in_mjx_and_lowers_u(scene, global_run):
     assert u_end < 0.9 * u_first, (u_first, u_end)
 
 
-def test_touch_plans_are_refused(scene, cfg):
+def test_touch_plans_are_refused(scene, global_run):
     class Toucher:
         name = "toucher"
 
@@ -58,7 +58,7 @@ def test_touch_plans_are_refused(scene, cfg):
         def plan(self, pstate, obs):
             return Plan.touch(), None
 
-    c = dataclasses.replace(cfg, duration=2.0)
+    c, _ = global_run  # the same capacity: the compiled segments are reused (refused at once)
     with pytest.raises(ValueError, match="TOUCH"):
         rollout(scene, c, jax.random.key(1), policy=Toucher())
 
