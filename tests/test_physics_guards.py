@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("mujoco.mjx")
 
 from jaxgpis.sim.physics.config import RolloutConfig, probe_controller_params, stack_configs  # noqa: E402
-from jaxgpis.sim.physics.mjx_loop import batch_rollout, rollout, rollout_fn  # noqa: E402
+from jaxgpis.sim.physics.mjx_loop import batch_rollout, rollout  # noqa: E402
 from jaxgpis.sim.physics.result import STATUS_NAMES, final_status  # noqa: E402
 
 NAN, INF = float("nan"), float("inf")
@@ -143,17 +143,14 @@ def test_each_bound_is_flagged_and_frozen(guarded):
 
 def test_good_members_equal_their_single_runs(scene, guarded):
     cfgs, keys, res = guarded
-    # the good members next to the flagged ones (1: before the NaN jitter, 6: after the stall),
-    # the first good one, and the NaN member (its own run from the home pose); each single run
-    # costs seconds, so not all eight
-    for i in (0, 1, 2, 6):
+    # the good members (0, 7, and 1 and 6 next to the flagged ones) against their own
+    # single runs: one compiled program, 0.2 s a run. The NaN member's own run is its frozen
+    # home pose, checked in test_each_bound_is_flagged_and_frozen (a single run of it needs
+    # the unchecked rollout_fn: another 15-25 s compile).
+    for i in (0, 1, 6, 7):
         c = cfgs[i]
         b = res.take(i)
-        if i == 2:
-            f, d0 = rollout_fn(scene, c)
-            one = f(scene.mjx_model, d0, jax.tree.map(jnp.asarray, c), keys[i])
-        else:
-            one = rollout(scene, c, keys[i])
+        one = rollout(scene, c, keys[i])
         one = jax.tree.map(np.asarray, one)
         assert int(b.status) == int(one.status), i
         np.testing.assert_allclose(b.tip, one.tip, atol=1e-6, err_msg=f"run {i}")
