@@ -27,7 +27,8 @@ Modules: :mod:`~jaxgpis.gpis.types` (status, errors, parameters, state),
 (construction, the batch factorisation, buffers), :mod:`~jaxgpis.gpis.update` (add, add_many,
 remove, set_prior), :mod:`~jaxgpis.gpis.observations` (gradient and normal rows),
 :mod:`~jaxgpis.gpis.predict` (mean, variance, gradients, normals), :mod:`~jaxgpis.gpis.jets`
-(all of them at one point from one solve) and :mod:`~jaxgpis.gpis.triangular` (the solves).
+(all of them at one point from one solve), :mod:`~jaxgpis.gpis.triangular` (the solves) and
+:mod:`~jaxgpis.gpis.streaming` (dense streams: a grid of fixed-capacity cells, bounded memory).
 """
 
 from jaxgpis.gpis.factor import (
@@ -73,6 +74,18 @@ from jaxgpis.gpis.predict import (
     variance,
     variance_grad,
 )
+from jaxgpis.gpis.streaming import (
+    Stream,
+    StreamParams,
+    cell_boxes,
+    cell_of,
+    init_stream,
+    partition_weights,
+    stream_add,
+    stream_bytes,
+    stream_mean,
+    stream_predict,
+)
 from jaxgpis.gpis.types import (
     PARAM_RANGES,
     STATUS_MESSAGES,
@@ -95,12 +108,16 @@ __all__ = [
     "Kernel",
     "PointJets",
     "Status",
+    "Stream",
+    "StreamParams",
     "add",
     "add_gradient",
     "add_many",
     "add_normal",
     "add_observations",
     "append_block",
+    "cell_boxes",
+    "cell_of",
     "default_capacity",
     "enable_gradients",
     "ensure_capacity",
@@ -113,6 +130,7 @@ __all__ = [
     "gradient_coef",
     "gram",
     "init",
+    "init_stream",
     "kappa",
     "kappa_matrix",
     "kernel_vector",
@@ -124,6 +142,7 @@ __all__ = [
     "normal",
     "normal_or_zero",
     "normal_rtol",
+    "partition_weights",
     "pivot_rtol",
     "point_jets",
     "predict",
@@ -134,6 +153,10 @@ __all__ = [
     "resize",
     "select_prior",
     "set_prior",
+    "stream_add",
+    "stream_bytes",
+    "stream_mean",
+    "stream_predict",
     "tangent_basis",
     "valid_data",
     "valid_mask",
