@@ -208,7 +208,7 @@ def init_stream(
 
 def _smoothstep(s):
     s = jnp.clip(s, 0.0, 1.0)
-    return s * s * s * (s * (6.0 * s - 15.0) + 10.0)
+    return jnp.clip(s * s * s * (s * (6.0 * s - 15.0) + 10.0), 0.0, 1.0)
 
 
 def _axis_weight(t, j, nc: int, ov: float):
@@ -260,13 +260,18 @@ def partition_weights(stream: Stream, Xq) -> jax.Array:
     Rows sum to 1; a cell's weight is 0 outside its overlapped box. (Dense: for inspection and
     tests; the predictions use only the ``2^d`` nonzero entries of each row.)
     """
-    Xq = _queries(stream, Xq, "partition_weights")
+    return _weights_jit(stream, _queries(stream, Xq, "partition_weights"))
 
+
+def _weights_impl(stream: Stream, Xq) -> jax.Array:
     def one(x):
         idx, w, _ = _corners(stream, x)
         return jnp.zeros(stream.config.n_cells, w.dtype).at[idx].add(w)
 
     return jax.vmap(one)(Xq)
+
+
+_weights_jit = jax.jit(_weights_impl)
 
 
 def cell_boxes(stream: Stream) -> tuple[np.ndarray, np.ndarray]:
@@ -458,7 +463,7 @@ def stream_mean(stream: Stream, Xq, chunk: int = 512) -> jax.Array:
 
 
 def _predict_impl(stream: Stream, Xq):
-    W = partition_weights(stream, Xq)  # (m, C)
+    W = _weights_impl(stream, Xq)  # (m, C)
 
     def per_cell(args):
         cell, w = args
