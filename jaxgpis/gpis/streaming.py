@@ -24,14 +24,21 @@ cells), so memory is ``cells * capacity^2`` whatever the number of samples.
   sum to exactly 1, and mean and variance are continuous (C2) across borders. Outside the box the
   boundary cells extrapolate.
 
-Everything is pure and jittable: :func:`stream_add` is one jitted call per frame (a
-``lax.scan`` over its samples; per slot a ``lax.cond`` gathers the cell, adds, scatters it back),
-:func:`stream_mean` gathers the ``2^d`` cells' data and weights per query, :func:`stream_predict`
-adds the variance (one masked multi-right-hand-side solve per cell, ``O(cells cap^2 m)``: use
-it for a few thousand points, the mean alone for grids). Samples that cannot be used are
-counted, never silently lost: ``n_outside`` (outside the box), ``n_nonfinite`` (NaN/inf),
-``n_skipped`` (spacing), ``n_dropped_full`` (``when_full="drop"``), ``n_evicted`` (oldest
-observations removed), ``n_rejected`` (cell updates the GP refused, e.g. a bad pivot).
+Everything is pure and jittable. :func:`stream_add` is one jitted call per frame with the
+stream donated: a ``lax.scan`` over the samples; per sample, one ``vmap`` of
+:func:`~jaxgpis.gpis.add` (and, for full cells, of :func:`~jaxgpis.gpis.remove`) over all cells,
+where the cells that do not take the sample see ``n = 0`` and a rejected argument, so only the
+taking cells' solves run and every factor is updated in place (no copy of a cell); the whole
+update is skipped (``lax.cond``) when no cell takes the sample. Per-sample cost:
+``O(sum of n_c^2 over the <= 2^d taking cells + n_cells * capacity)``.
+:func:`stream_mean` gathers the ``2^d`` cells' data and weights per query;
+:func:`stream_predict` adds the variance (one masked multi-right-hand-side solve per cell,
+``O(n_cells cap^2 m)``: use it for a few thousand points, the mean alone for grids).
+
+Samples that cannot be used are counted, never silently lost: ``n_outside`` (outside the
+box), ``n_nonfinite`` (NaN/inf), ``n_skipped`` (spacing), ``n_dropped_full``
+(``when_full="drop"``), ``n_evicted`` (oldest observations removed), ``n_rejected`` (cell
+updates the GP refused, e.g. a bad pivot).
 
 Value observations with the constant prior mean only (no gradient rows, no prior function).
 """
@@ -87,7 +94,7 @@ class StreamParams:
 
     cells_per_axis: tuple[int, ...]
     capacity: int
-    overlap: float = 0.25
+    overlap: float = 0.5
     spacing: float = 0.0
     when_full: str = "oldest"
 
@@ -150,7 +157,7 @@ def init_stream(
     hi,
     cells_per_axis,
     capacity: int,
-    overlap: float = 0.25,
+    overlap: float = 0.5,
     spacing: float = 0.0,
     when_full: str = "oldest",
     dtype=None,
@@ -162,7 +169,11 @@ def init_stream(
         lo, hi: ``(d,)`` corners of the box (finite, ``hi > lo``).
         cells_per_axis: an int (same on every axis) or ``d`` ints >= 1.
         capacity: observations per cell, >= 1.
-        overlap: see :class:`StreamParams`, in ``(0, 0.5]``.
+        overlap: see :class:`StreamParams`, in ``(0, 0.5]``. The default 0.5 lets every cell
+            see a full cell width of context past its borders: with 0.25 on a YCB box
+            (``benchmarks/streaming.py``) cells that saw only part of the surface reverted to
+            the prior (free space) inside the object and the blend grew a spurious surface
+            there (Hausdorff 82 mm against 50 mm).
         spacing: see :class:`StreamParams`, >= 0.
         when_full: ``"oldest"`` or ``"drop"``.
         dtype: float dtype (default: JAX's default float).
@@ -297,59 +308,63 @@ def _cell(cells: GPISState, c) -> GPISState:
     return jax.tree.map(lambda a: a[c], cells)
 
 
-def _put(cells: GPISState, c, cell: GPISState) -> GPISState:
-    return jax.tree.map(lambda A, a: A.at[c].set(a), cells, cell)
+def _masked(update, cells: GPISState, mask, *args) -> GPISState:
+    """``update`` (``add`` or ``remove``) of the cells where ``mask``, in place, under ``vmap``.
+
+    The other cells see a view with ``n = 0`` and an argument the update rejects (a NaN point,
+    or index 0 of an empty cell), so their solves read nothing and their buffers are written
+    back unchanged; their ``n``, ``status`` and ``n_rejected`` are then restored. The cost is
+    that of the masked cells' updates plus ``O(n_cells * capacity)``.
+    """
+    view = cells._replace(n=jnp.where(mask, cells.n, 0))
+    new = jax.vmap(update)(view, *args)
+    keep = {f: jnp.where(mask, getattr(new, f), getattr(cells, f)) for f in _CELL_COUNTS}
+    return new._replace(**keep)
+
+
+_CELL_COUNTS = ("n", "status", "n_rejected")
 
 
 def _insert(stream: Stream, x, y) -> Stream:
     cfg = stream.config
-    cap = cfg.capacity
+    cells = stream.cells
+    C, cap = cfg.n_cells, cfg.capacity
     finite = jnp.isfinite(x).all() & jnp.isfinite(y)
     inside = finite & jnp.all((x >= stream.lo) & (x <= stream.hi))
-    idx, _, member = _corners(stream, jnp.where(finite, x, stream.lo))
-    member = member & inside
-
-    def slot(k, carry):
-        cells, skipped, dropped, evicted, rejected = carry
-        c = idx[k]
-        Xc = cells.X[c]
-        nc = cells.n[c]
-        if cfg.spacing > 0:
-            d2 = jnp.sum((Xc - x) ** 2, axis=1)
-            near = jnp.any((jnp.arange(cap) < nc) & (d2 < cfg.spacing**2))
-        else:
-            near = jnp.zeros((), bool)
-        full = nc >= cap
-        go = member[k] & ~near
-        if cfg.when_full == "drop":
-            do = go & ~full
-            dropped = dropped + (go & full)
-        else:
-            do = go
-
-        def update(cells):
-            cell = _cell(cells, c)
-            if cfg.when_full == "oldest":
-                cell = lax.cond(full, lambda s: remove(s, jnp.int32(0)), lambda s: s, cell)
-            new = add(cell, x, y)
-            return _put(cells, c, new), new.status != Status.OK
-
-        cells, bad = lax.cond(do, update, lambda cells: (cells, jnp.zeros((), bool)), cells)
-        skipped = skipped + (member[k] & near)
-        evicted = evicted + (do & full & (cfg.when_full == "oldest"))
-        rejected = rejected + bad
-        return cells, skipped, dropped, evicted, rejected
-
+    idx, _, member_k = _corners(stream, jnp.where(finite, x, stream.lo))
+    member = jnp.zeros(C, bool).at[idx].max(member_k & inside)  # (C,)
+    if cfg.spacing > 0:
+        # per coordinate: XLA:CPU vectorises this ~13x better than a sum over a last axis of 3
+        d2 = sum((cells.X[..., a] - x[a]) ** 2 for a in range(cfg.dim))  # (C, cap)
+        held = jnp.arange(cap) < cells.n[:, None]
+        near = jnp.any(held & (d2 < cfg.spacing**2), axis=1)
+    else:
+        near = jnp.zeros(C, bool)
+    go = member & ~near
+    full = cells.n >= cap
     zero = jnp.zeros((), jnp.int32)
-    cells, skipped, dropped, evicted, rejected = lax.fori_loop(
-        0, 2**cfg.dim, slot, (stream.cells, zero, zero, zero, zero)
-    )
+    dropped = evicted = zero
+    if cfg.when_full == "drop":
+        do = go & ~full
+        dropped = jnp.sum(go & full, dtype=jnp.int32)
+    else:
+        do = go
+        evict = do & full
+        evicted = jnp.sum(evict, dtype=jnp.int32)
+        first = jnp.zeros(C, jnp.int32)
+        cells = lax.cond(
+            evict.any(), lambda c: _masked(remove, c, evict, first), lambda c: c, cells
+        )
+    xs = jnp.where(do[:, None], x, jnp.nan)
+    ys = jnp.broadcast_to(y, (C,))
+    cells = lax.cond(do.any(), lambda c: _masked(add, c, do, xs, ys), lambda c: c, cells)
+    rejected = jnp.sum(do & (cells.status != Status.OK), dtype=jnp.int32)
     return stream._replace(
         cells=cells,
         n_seen=stream.n_seen + 1,
         n_outside=stream.n_outside + (finite & ~inside),
         n_nonfinite=stream.n_nonfinite + ~finite,
-        n_skipped=stream.n_skipped + skipped,
+        n_skipped=stream.n_skipped + jnp.sum(member & near, dtype=jnp.int32),
         n_dropped_full=stream.n_dropped_full + dropped,
         n_evicted=stream.n_evicted + evicted,
         n_rejected=stream.n_rejected + rejected,
