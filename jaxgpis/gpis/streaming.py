@@ -430,21 +430,24 @@ def _queries(stream: Stream, Xq, where: str) -> jax.Array:
 def _mean_impl(stream: Stream, Xq, chunk: int) -> jax.Array:
     cells = stream.cells
     B = jax.vmap(weights)(cells)  # (C, cap)
-    valid = jax.vmap(valid_mask)(cells)
-    B = jnp.where(valid, B, 0.0)
+    B = jnp.where(jax.vmap(valid_mask)(cells), B, 0.0)
     p = jax.tree.map(lambda a: a[0], cells.params)
 
-    def one(x):
-        idx, w, _ = _corners(stream, x)
+    def block(Xc):  # (k, d) -> (k,)
+        W = _weights_impl(stream, Xc)  # (k, C)
 
-        def cell_mean(c):
-            k = kernel_vector(p.kernel_fn, x, cells.X[c], p.length_scale)
-            return p.prior_mean + jnp.dot(k, B[c])
+        def per_cell(acc, c):
+            def contrib(acc):
+                Xcell = cells.X[c]
+                K = jax.vmap(lambda x: kernel_vector(p.kernel_fn, x, Xcell, p.length_scale))(Xc)
+                return acc + W[:, c] * (p.prior_mean + K @ B[c])
 
-        mu = jax.vmap(cell_mean)(idx)
-        return jnp.sum(w * mu) + jnp.where(jnp.isfinite(x).all(), 0.0, jnp.nan)
+            return lax.cond(jnp.any(W[:, c] > 0), contrib, lambda acc: acc, acc), None
 
-    return _chunked(jax.vmap(one), Xq, chunk)
+        mu = lax.scan(per_cell, jnp.zeros(Xc.shape[0], Xc.dtype), jnp.arange(W.shape[1]))[0]
+        return mu + jnp.where(jnp.isfinite(Xc).all(axis=1), 0.0, jnp.nan)
+
+    return _chunked(block, Xq, chunk)
 
 
 def _chunked(f, Xq, chunk: int):
@@ -463,9 +466,11 @@ _mean_jit = jax.jit(_mean_impl, static_argnums=2)
 def stream_mean(stream: Stream, Xq, chunk: int = 512) -> jax.Array:
     """Blended posterior mean at ``(m, d)`` points, ``(m,)`` (NaN where a coordinate is NaN).
 
-    Per point the ``2^d`` cells with nonzero weight are gathered (their inputs and weights
-    ``G^{-1}(y - m)``, computed once per call): ``O(2^d cap)`` per point, like an exact model
-    with ``2^d cap`` observations. ``chunk`` points are evaluated at a time.
+    The points are taken ``chunk`` at a time; each cell with a nonzero weight somewhere in the
+    chunk evaluates its mean there (``K @ G^{-1}(y - m)``, the weights computed once per call)
+    and the others are skipped, so spatially coherent queries (grids, lines) cost about
+    ``O(2^d cap)`` per point, like an exact model of ``2^d cap`` observations; scattered ones
+    up to ``O(n_cells cap)``.
 
     Raises:
         ValueError: ``Xq`` is not ``(m, d)`` or ``chunk`` < 1.
