@@ -18,10 +18,13 @@ time measured apart). It records
 * the process's resident memory (``VmRSS`` from ``/proc/self/status``) and the stream's own bytes
   every 10,000 samples (target: flat);
 * accuracy: the exact model (:func:`jaxgpis.gpis.fit`) of ``--exact-n`` (5,000) samples drawn at
-  random from the same stream, meshed with :func:`jaxgpis.extract_mesh`; the stream's blended
-  mean (:func:`jaxgpis.gpis.stream_mean`) on the same dense grid, meshed with the same marching
-  cubes; the Hausdorff distance (:func:`jaxgpis.metrics.hausdorff`) of each mesh to the true
-  surface (target: the stream's within 1.2x the exact model's) and between the two meshes.
+  random from the same stream, meshed with :func:`jaxgpis.extract_mesh` (its grid values equal
+  a dense grid's near the surface); the stream's blended mean
+  (:func:`jaxgpis.gpis.stream_mean`) on the dense grid of the same resolution, meshed with the
+  same marching cubes; the Hausdorff distance (:func:`jaxgpis.metrics.hausdorff`) of each mesh
+  to the true surface (target: the stream's within 1.2x the exact model's) and between the two
+  meshes. Also the exact model of exactly the distinct points the stream kept ("same data":
+  what the partition into cells costs, apart from which samples were kept).
 
 Results: a table on stdout and ``benchmarks/results/streaming.json``.
 """
@@ -149,6 +152,23 @@ def ingest(bench: Bench, frames: np.ndarray, args, dtype, bounds) -> tuple[dict,
     return out, s
 
 
+def retained_points(s: g.Stream) -> np.ndarray:
+    """The distinct points the stream's cells hold (a point shared by neighbours counted once)."""
+    n = np.asarray(s.cells.n)
+    X = np.asarray(s.cells.X, np.float64)
+    return np.unique(np.concatenate([X[c, : n[c]] for c in range(len(n))]), axis=0)
+
+
+def same_data_reference(bench: Bench, s: g.Stream, obj, bounds, args) -> dict:
+    """The exact model fitted to exactly the points the stream kept: the cost of the partition."""
+    X = retained_points(s)
+    exact = g.fit(gp.GPISParams(), X, np.zeros(len(X)))
+    mesh = gp.extract_mesh(exact, bounds, args.resolution, with_variance=False)
+    h = metrics.hausdorff(mesh, obj, args.hausdorff_samples)
+    bench.progress(f"exact model of the stream's {len(X)} kept points: Hausdorff {h * 1e3:.1f} mm")
+    return {"n": len(X), "hausdorff_true": h, "mesh": mesh}
+
+
 def accuracy(bench: Bench, s: g.Stream, obj, axes, pts, exact_mesh, exact_h, args) -> dict:
     tag = np.dtype(s.lo.dtype).name
     t = time.perf_counter()
@@ -240,7 +260,13 @@ def main(argv=None) -> int:
         bench.check_load(f"{name} ingest")
         res, s = ingest(bench, frames, args, dtype, bounds)
         results["ingest"].append(res)
-        results["accuracy"].append(accuracy(bench, s, obj, axes, pts, exact_mesh, exact_h, args))
+        acc = accuracy(bench, s, obj, axes, pts, exact_mesh, exact_h, args)
+        if "same_data" not in results and "hausdorff_true" in acc:
+            same = same_data_reference(bench, s, obj, bounds, args)
+            results["same_data"] = {k: v for k, v in same.items() if k != "mesh"}
+        if "hausdorff_true" in acc:
+            acc["hausdorff_ratio_same_data"] = acc["hausdorff_true"] / same["hausdorff_true"]
+        results["accuracy"].append(acc)
         del s
 
     rows, targets = [], []
@@ -260,6 +286,7 @@ def main(argv=None) -> int:
                 "H stream mm": None if ratio is None else round(acc["hausdorff_true"] * 1e3, 1),
                 "H exact mm": round(exact_h * 1e3, 1),
                 "ratio": None if ratio is None else round(ratio, 2),
+                "H same data mm": round(results["same_data"]["hausdorff_true"] * 1e3, 1),
             }
         )
         targets.append(
