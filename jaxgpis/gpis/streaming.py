@@ -399,7 +399,8 @@ def stream_add(stream: Stream, X_batch, y_batch) -> Stream:
     """Add one frame of ``k`` samples (``(k, d)`` points, ``(k,)`` targets) to the stream.
 
     Eagerly this is one jitted call with the stream DONATED (its buffers are updated in place;
-    do not use the old ``stream`` afterwards); under ``jit`` it traces inline. Each sample goes
+    do not use the old ``stream`` afterwards); under ``jit`` it traces inline. Each distinct
+    frame size compiles once: keep frames the same size. Each sample goes
     to every cell whose overlapped box contains it (at most ``2^d``), subject to the ``spacing``
     and ``when_full`` rules; samples that go nowhere are counted (see :class:`Stream`), never
     raised on inside ``jit``.
