@@ -14,7 +14,8 @@ object's bounds + 5 cm, so the cell borders cut through the object) ingests ``--
 time measured apart). It records
 
 * samples per second over the whole stream (target >= 2,000/s) and the per-frame latency
-  (median, max);
+  (median, max); the copies of the stacked ``(cells, cap, cap)`` factor in the compiled HLO of
+  ``stream_add`` (0: every cell is updated in place);
 * the process's resident memory (``VmRSS`` from ``/proc/self/status``) and the stream's own bytes
   every 10,000 samples (target: flat);
 * accuracy: the exact model (:func:`jaxgpis.gpis.fit`) of ``--exact-n`` (5,000) samples drawn at
@@ -42,7 +43,7 @@ from pathlib import Path  # noqa: E402
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from _common import Bench, Timing, compile_seconds, print_table  # noqa: E402
+from _common import Bench, Timing, compile_seconds, hlo_big_copies, print_table  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 from skimage import measure  # noqa: E402
 
@@ -113,7 +114,10 @@ def ingest(bench: Bench, frames: np.ndarray, args, dtype, bounds) -> tuple[dict,
     F = frames.astype(dtype)
     step = jax.jit(g.stream_add, donate_argnums=0)
     t_lower, t_compile, exe = compile_seconds(step, s, F[0], y)
-    bench.progress(f"{tag}: compiled stream_add ({t_lower + t_compile:.1f} s)")
+    factor = (s.config.n_cells, args.capacity, args.capacity)
+    copies = hlo_big_copies(exe.as_text(), factor)  # the cells' factors must be updated in place
+    t_c = t_lower + t_compile
+    bench.progress(f"{tag}: compiled stream_add ({t_c:.1f} s), {len(copies)} factor copies")
     nbytes = g.stream_bytes(s)
     memory = [{"samples": 0, "rss_bytes": rss_bytes(), "stream_bytes": nbytes}]
     times = []
@@ -135,6 +139,7 @@ def ingest(bench: Bench, frames: np.ndarray, args, dtype, bounds) -> tuple[dict,
         "samples": seen,
         "frames": len(F),
         "compile_seconds": t_lower + t_compile,
+        "hlo_factor_copies": len(copies),
         "ingest_seconds": total,
         "samples_per_second": seen / total,
         "frame_seconds": Timing.of(times).as_dict(samples=False),
