@@ -86,14 +86,17 @@ def test_one_cell_equals_exact_model_then_slides(dtype):
 
 
 def test_full_cell_drops_and_spacing_skips_are_counted():
-    s = g.init_stream(P, LO, HI, 1, FRAME // 2, spacing=0.05, when_full="drop")
-    X, y = random_data(FRAME, seed=3)
+    # the layout of the f64 test above (same compiled program: the rules are data)
+    cap = 2 * FRAME
+    s = g.init_stream(P, LO, HI, 1, cap, spacing=0.05, when_full="drop", dtype=np.float64)
+    X, y = random_data(3 * FRAME, seed=3)
     X[1] = X[0] + 0.01  # within the spacing of X[0]: skipped
-    s = g.stream_add(s, X, y)
+    for Xf, yf in frames(X, y):
+        s = g.stream_add(s, Xf, yf)
     n = int(s.cells.n[0])
-    assert n == FRAME // 2
-    assert int(s.n_skipped) >= 1 and int(s.n_evicted) == 0
-    assert int(s.n_skipped) + int(s.n_dropped_full) + n == FRAME
+    assert n == cap
+    assert int(s.n_skipped) >= 1 and int(s.n_evicted) == 0 and int(s.n_dropped_full) >= 1
+    assert int(s.n_skipped) + int(s.n_dropped_full) + n == len(X)
     held = np.asarray(s.cells.X[0, :n])
     d = np.linalg.norm(held[:, None] - held[None], axis=-1) + np.eye(n)
     assert d.min() >= 0.05  # nothing closer than the spacing was kept

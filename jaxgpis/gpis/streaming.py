@@ -86,17 +86,14 @@ class StreamParams:
         capacity: observations per cell (fixed).
         overlap: how far each cell's box extends past its border, as a fraction of the cell
             width, in ``(0, 0.5]``.
-        spacing: skip a sample closer than this (same units as ``X``) to a datum of a cell it
-            would go to; 0 keeps every sample.
-        when_full: ``"oldest"`` (sliding window: remove the oldest observation of a full cell)
-            or ``"drop"`` (a full cell takes no more samples; counted in ``n_dropped_full``).
+
+    The forgetting rules (``spacing``, ``when_full``) are data of the :class:`Stream`, not part
+    of its structure: changing them does not recompile :func:`stream_add`.
     """
 
     cells_per_axis: tuple[int, ...]
     capacity: int
     overlap: float = 0.5
-    spacing: float = 0.0
-    when_full: str = "oldest"
 
     @property
     def dim(self) -> int:
@@ -124,6 +121,11 @@ class Stream(NamedTuple):
         n_dropped_full: int32, cell insertions dropped by a full cell (``when_full="drop"``).
         n_evicted: int32, oldest observations removed from full cells (``"oldest"``).
         n_rejected: int32, cell insertions refused by the GP (``add``'s status, e.g. BAD_PIVOT).
+        spacing: scalar, skip a sample closer than this (units of ``X``) to a datum of a cell it
+            would go to; 0 keeps every sample.
+        slide: bool scalar, True for ``when_full="oldest"`` (a full cell removes its oldest
+            observation first: a sliding window), False for ``"drop"`` (a full cell takes no
+            more samples; counted in ``n_dropped_full``).
         config: the static :class:`StreamParams`.
     """
 
@@ -137,6 +139,8 @@ class Stream(NamedTuple):
     n_dropped_full: jax.Array
     n_evicted: jax.Array
     n_rejected: jax.Array
+    spacing: jax.Array
+    slide: jax.Array
     config: StreamParams
 
 
@@ -174,8 +178,8 @@ def init_stream(
             (``benchmarks/streaming.py``) cells that saw only part of the surface reverted to
             the prior (free space) inside the object and the blend grew a spurious surface
             there (Hausdorff 82 mm against 50 mm).
-        spacing: see :class:`StreamParams`, >= 0.
-        when_full: ``"oldest"`` or ``"drop"``.
+        spacing: see :class:`Stream`, >= 0.
+        when_full: ``"oldest"`` or ``"drop"`` (see :class:`Stream`).
         dtype: float dtype (default: JAX's default float).
 
     Raises:
@@ -200,7 +204,7 @@ def init_stream(
     spacing = float(check_number(spacing, "init_stream: spacing", lo=0))
     if when_full not in WHEN_FULL:
         raise ValueError(f"init_stream: when_full must be one of {WHEN_FULL}, got {when_full!r}")
-    config = StreamParams(cpa, capacity, overlap, spacing, when_full)
+    config = StreamParams(cpa, capacity, overlap)
     one = init(params, capacity, d, dtype)
     cells = jax.tree.map(lambda a: jnp.repeat(a[None], config.n_cells, axis=0), one)
     counters = {f: jnp.zeros((), jnp.int32) for f in _COUNTERS}  # distinct buffers (donation)
@@ -208,6 +212,8 @@ def init_stream(
         cells=cells,
         lo=jnp.asarray(lo_np, dtype),
         hi=jnp.asarray(hi_np, dtype),
+        spacing=jnp.asarray(spacing, dtype),
+        slide=jnp.asarray(when_full == "oldest"),
         config=config,
         **counters,
     )
@@ -333,28 +339,18 @@ def _insert(stream: Stream, x, y) -> Stream:
     inside = finite & jnp.all((x >= stream.lo) & (x <= stream.hi))
     idx, _, member_k = _corners(stream, jnp.where(finite, x, stream.lo))
     member = jnp.zeros(C, bool).at[idx].max(member_k & inside)  # (C,)
-    if cfg.spacing > 0:
-        # per coordinate: XLA:CPU vectorises this ~13x better than a sum over a last axis of 3
-        d2 = sum((cells.X[..., a] - x[a]) ** 2 for a in range(cfg.dim))  # (C, cap)
-        held = jnp.arange(cap) < cells.n[:, None]
-        near = jnp.any(held & (d2 < cfg.spacing**2), axis=1)
-    else:
-        near = jnp.zeros(C, bool)
+    # per coordinate: XLA:CPU vectorises this ~13x better than a sum over a last axis of 3
+    d2 = sum((cells.X[..., a] - x[a]) ** 2 for a in range(cfg.dim))  # (C, cap)
+    held = jnp.arange(cap) < cells.n[:, None]
+    near = jnp.any(held & (d2 < stream.spacing**2), axis=1)
     go = member & ~near
     full = cells.n >= cap
-    zero = jnp.zeros((), jnp.int32)
-    dropped = evicted = zero
-    if cfg.when_full == "drop":
-        do = go & ~full
-        dropped = jnp.sum(go & full, dtype=jnp.int32)
-    else:
-        do = go
-        evict = do & full
-        evicted = jnp.sum(evict, dtype=jnp.int32)
-        first = jnp.zeros(C, jnp.int32)
-        cells = lax.cond(
-            evict.any(), lambda c: _masked(remove, c, evict, first), lambda c: c, cells
-        )
+    do = go & (~full | stream.slide)
+    dropped = jnp.sum(go & full & ~stream.slide, dtype=jnp.int32)
+    evict = do & full
+    evicted = jnp.sum(evict, dtype=jnp.int32)
+    first = jnp.zeros(C, jnp.int32)
+    cells = lax.cond(evict.any(), lambda c: _masked(remove, c, evict, first), lambda c: c, cells)
     xs = jnp.where(do[:, None], x, jnp.nan)
     ys = jnp.broadcast_to(y, (C,))
     cells = lax.cond(do.any(), lambda c: _masked(add, c, do, xs, ys), lambda c: c, cells)
