@@ -31,8 +31,8 @@ where the cells that do not take the sample see ``n = 0`` and a rejected argumen
 taking cells' solves run and every factor is updated in place (no copy of a cell); the whole
 update is skipped (``lax.cond``) when no cell takes the sample. Per-sample cost:
 ``O(sum of n_c^2 over the <= 2^d taking cells + n_cells * capacity)``.
-:func:`stream_mean` gathers the ``2^d`` cells' data and weights per query;
-:func:`stream_predict` adds the variance (one masked multi-right-hand-side solve per cell,
+:func:`stream_mean` evaluates, per chunk of queries, only the cells with a nonzero weight
+there; :func:`stream_predict` adds the variance (one masked multi-right-hand-side solve per cell,
 ``O(n_cells cap^2 m)``: use it for a few thousand points, the mean alone for grids).
 
 Samples that cannot be used are counted, never silently lost: ``n_outside`` (outside the
