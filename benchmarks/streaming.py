@@ -14,8 +14,10 @@ object's bounds + 5 cm, so the cell borders cut through the object) ingests ``--
 time measured apart). It records
 
 * samples per second over the whole stream (target >= 2,000/s) and the per-frame latency
-  (median, max); the copies of the stacked ``(cells, cap, cap)`` factor in the compiled HLO of
-  ``stream_add`` (0: every cell is updated in place);
+  (median, max); the worst case: per-sample latency when every sample lands in full cells
+  with ``spacing = 0`` (each one removes the oldest observation of each of its cells); the
+  copies of the stacked ``(cells, cap, cap)`` factor in the compiled HLO of ``stream_add``
+  (0: every cell is updated in place);
 * the process's resident memory (``VmRSS`` from ``/proc/self/status``) and the stream's own bytes
   every 10,000 samples (target: flat);
 * accuracy: the exact model (:func:`jaxgpis.gpis.fit`) of ``--exact-n`` (5,000) samples drawn at
@@ -133,6 +135,7 @@ def ingest(bench: Bench, frames: np.ndarray, args, dtype, bounds) -> tuple[dict,
             memory.append({"samples": seen, "rss_bytes": rss_bytes(), "stream_bytes": nbytes})
     total = time.perf_counter() - t0
     assert g.stream_bytes(s) == nbytes
+    worst = worst_case(bench, exe, frames, args, dtype, bounds)
     rss = [m["rss_bytes"] for m in memory[1:]]
     out = {
         "dtype": tag,
@@ -149,12 +152,57 @@ def ingest(bench: Bench, frames: np.ndarray, args, dtype, bounds) -> tuple[dict,
         "stream_bytes": nbytes,
         "cell_n": np.asarray(s.cells.n).tolist(),
         "counters": {f: int(getattr(s, f)) for f in g.Stream._fields if f.startswith("n_")},
+        "worst_case": worst,
     }
     bench.progress(
         f"{tag}: {seen} samples in {total:.1f} s = {seen / total:,.0f}/s; cells hold "
         f"{out['cell_n']}; counters {out['counters']}"
     )
     return out, s
+
+
+def worst_case(bench: Bench, exe, frames: np.ndarray, args, dtype, bounds) -> dict:
+    """Per-sample latency when every sample lands in full cells and evicts (``spacing = 0``).
+
+    The same compiled ``stream_add`` (the rules are data): fill every cell, then time frames in
+    which each sample removes the oldest observation of each of its cells and adds itself.
+    """
+    s = g.init_stream(
+        gp.GPISParams(),
+        bounds[0],
+        bounds[1],
+        args.cells,
+        args.capacity,
+        overlap=args.overlap,
+        spacing=0.0,
+        dtype=dtype,
+    )
+    y = np.zeros(frames.shape[1], dtype)
+    F = frames.astype(dtype)
+    k = 0
+    while int(np.asarray(s.cells.n).min()) < args.capacity and k < len(F) - 3:
+        s = exe(s, F[k], y)
+        k += 1
+    times, evicted = [], []
+    for j in range(k, k + 3):
+        e0 = int(s.n_evicted)
+        t = time.perf_counter()
+        s = exe(s, F[j], y)
+        jax.block_until_ready(s.n_seen)
+        times.append(time.perf_counter() - t)
+        evicted.append(int(s.n_evicted) - e0)
+    out = {
+        "fill_frames": k,
+        "cells_full": bool(int(np.asarray(s.cells.n).min()) == args.capacity),
+        "frame_seconds": times,
+        "evictions_per_frame": evicted,
+        "per_sample_seconds": float(np.median(times)) / F.shape[1],
+    }
+    bench.progress(
+        f"{np.dtype(dtype).name}: worst case (full cells, spacing 0): "
+        f"{out['per_sample_seconds'] * 1e3:.2f} ms per sample, {evicted} evictions per frame"
+    )
+    return out
 
 
 def retained_points(s: g.Stream) -> np.ndarray:
@@ -288,6 +336,7 @@ def main(argv=None) -> int:
                 "frame ms (max)": round(ing["frame_seconds"]["max"] * 1e3, 2),
                 "RSS MiB (10k..end)": f"{min(rss):.0f}..{max(rss):.0f}" if rss else "-",
                 "stream MiB": round(ing["stream_bytes"] / 2**20, 1),
+                "worst ms/sample": round(ing["worst_case"]["per_sample_seconds"] * 1e3, 2),
                 "H stream mm": None if ratio is None else round(acc["hausdorff_true"] * 1e3, 1),
                 "H exact mm": round(exact_h * 1e3, 1),
                 "ratio": None if ratio is None else round(ratio, 2),
