@@ -392,8 +392,6 @@ def normal_timing(n=1000, cap=1024, m=1000, repeats=5):
     normal (``mean_grad`` normalised, no threshold), float64, jitted, compile excluded."""
     import time
 
-    from jaxgpis.gpis import predict as P
-
     rng = np.random.default_rng(0)
     X = rng.normal(size=(n, 3))
     X = 0.25 * X / np.linalg.norm(X, axis=1, keepdims=True)
@@ -401,7 +399,7 @@ def normal_timing(n=1000, cap=1024, m=1000, repeats=5):
     Q = jnp.asarray(0.3 * rng.uniform(-1, 1, (m, 3)))
 
     def former(state, x):
-        g = P.mean_grad(state, x)
+        g = gp.mean_grad(state, x)
         n2 = jnp.dot(g, g)
         ok = n2 > jnp.finfo(g.dtype).tiny
         return jnp.where(ok, g * jax.lax.rsqrt(jnp.where(ok, n2, 1.0)), 0.0)

@@ -371,16 +371,101 @@ def rollout_throughput(res: dict) -> str:
     return out + settings_line(data, "rollout_throughput.json", what)
 
 
+def streaming(res: dict) -> str:
+    """Dense tactile streams (``benchmarks/streaming.py``): ingest rate, resident memory, the
+    worst case, and the blended mesh against the exact model, per results file."""
+    head = ["object, samples", "dtype", "samples/s", "frame median / max", "RSS first / last"]
+    head += ["worst case per sample", "Hausdorff: stream / exact n = 5000", "targets"]
+    rows, lines = [], []
+    for file in STREAMING_FILES:
+        if file not in res:
+            continue
+        data = res[file]
+        cfg, r = data["config"], data["results"]
+        acc = {a["dtype"]: a for a in r.get("accuracy", [])}
+        targets = {t["dtype"]: t for t in r.get("targets", [])}
+        for ing in r["ingest"]:
+            dt = ing["dtype"]
+            mem = ing["memory"]
+            fs = ing["frame_seconds"]
+            wc = ing.get("worst_case") or {}
+            a = acc.get(dt)
+            t = targets.get(dt, {})
+            rows.append(
+                [
+                    f"{cfg['object'].split(' (')[0]}, {ing['samples']:,}",
+                    dt,
+                    f"{ing['samples_per_second']:,.0f}",
+                    f"{seconds(fs['median'])} / {seconds(fs['max'])}",
+                    f"{mem[0]['rss_bytes'] / 2**20:.0f} / {mem[-1]['rss_bytes'] / 2**20:.0f} MiB",
+                    seconds(wc["per_sample_seconds"]) if wc else "-",
+                    f"{1000 * a['hausdorff_true']:.1f} / {1000 * a['hausdorff_exact_model']:.1f} mm"
+                    if a
+                    else "-",
+                    ", ".join(f"{k} {v}" for k, v in t.items() if k != "dtype") or "-",
+                ]
+            )
+        what = (
+            f"{cfg['samples']:,} samples in frames of {cfg['frame']} ({cfg['frames']}), "
+            f"{cfg['cells_per_axis']}^3 cells of capacity {cfg['capacity']}, overlap "
+            f"{cfg['overlap']:g}, spacing {cfg['spacing']:g} m, mesh resolution {cfg['resolution']}"
+        )
+        lines.append(settings_line(data, file, what))
+    return table(head, rows) + "\n\n" + "\n\n".join(lines)
+
+
+def update_scale(res: dict) -> str:
+    """Updates whose cost follows n (``benchmarks/update_latency.py --scale-only``): add,
+    remove and the greedy step at capacity 2n against the SciPy floor, with the targets."""
+    data = res["update_latency_scale.json"]
+    sc = data["results"]["scale"]
+    med = lambda e, k: e[k]["timing"]["median"]  # noqa: E731
+    head = ["dtype", "n", "capacity", "add", "SciPy solve (floor)", "add / floor"]
+    head += ["remove(0)", "remove(0) / add", "add + greedy step", "Hz", "factor copies"]
+    rows = []
+    for e in sc["entries"]:
+        add, floor, rm = med(e, "add"), med(e, "scipy_solve"), med(e, "remove_oldest")
+        step = med(e, "add_greedy")
+        copies = sum(len(e[k].get("hlo_factor_copies", [])) for k in ("add", "remove_oldest"))
+        rows.append(
+            [e["dtype"], str(e["n"]), str(e["capacity"]), seconds(add), seconds(floor)]
+            + [f"{add / floor:.2f}x", seconds(rm), f"{rm / add:.2f}x", seconds(step)]
+            + [f"{1 / step:.0f}", str(copies)]
+        )
+    big = "; ".join(
+        f"n = {b['n']} at capacity {b['capacity']}: {seconds(med(b, 'add'))} ({b['dtype']})"
+        for b in sc["big_capacity"]
+    )
+    targets = "; ".join(
+        f"{k}: {v['value']:.3g} (target {v['target']}, {v['result']})"
+        for k, v in sc["targets"].items()
+    )
+    what = (
+        f"median of {sc['entries'][0]['repeats']} chained donated calls per cell, compile apart, "
+        f"solves backend `{sc['backend']}`; factor copies: (cap, cap) copies in the compiled "
+        "HLO of add and remove"
+    )
+    out = table(head, rows) + f"\n\n`add` in an oversized buffer: {big}.\n"
+    out += f"Targets: {targets}.\n\n"
+    return out + settings_line(data, "update_latency_scale.json", what)
+
+
+#: the streaming results files, in the README's order
+STREAMING_FILES = ("streaming.json", "streaming_box.json", "streaming_1m.json")
+
+
 #: README section name -> (results files it reads, builder)
 SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "shapes": (("shapes.json",), shapes),
     "update_latency": (("update_latency.json",), update_latency),
+    "update_scale": (("update_latency_scale.json",), update_scale),
     "extract_mesh": (("update_latency.json",), extract_mesh),
     "exploration": (("exploration.json",), exploration),
     "normals_latency": (("normals.json",), normals_latency),
     "normals_box": (("normals_box.json",), normals_box),
     "normals_bowl": (("normals_bowl.json",), normals_bowl),
     "rollout_throughput": (("rollout_throughput.json",), rollout_throughput),
+    "streaming": (STREAMING_FILES, streaming),
 }
 
 
