@@ -59,8 +59,10 @@ def main(argv: list[str]) -> int:
         elif task == "test":
             # the HTML report test needs a headless browser: installed from the system's
             # packages when missing (the test skips itself where that is impossible)
+            # and a C compiler for the native triangular solves (jaxgpis.gpis.triangular)
             if os.name == "posix":
                 run("bash", ROOT / ".ci" / "ensure-chromium")
+                run("bash", ROOT / ".ci" / "ensure-cc")
             # two workers, one test file each at a time (module fixtures compile once): the
             # suite is ~13 min on one core of a 2-core machine, ~9 min on both
             run(PY, "-m", "pytest", "-q", "-n", "2", "--dist", "loadfile", *rest)
