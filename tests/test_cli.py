@@ -138,14 +138,19 @@ def test_bad_arguments_exit_2(argv, message, tmp_path, capsys):
     assert not out.exists() or not any(out.iterdir())  # nothing computed, nothing left behind
 
 
-def test_unwritable_out_is_refused_before_computing(tmp_path, capsys):
+def test_unwritable_out_is_refused_before_computing(tmp_path, capsys, monkeypatch):
+    from jaxgpis import experiments
+
+    def computed(*a, **k):  # "before computing": no exploration is ever started
+        raise AssertionError("an exploration started before --out was checked")
+
+    monkeypatch.setattr(experiments, "compare", computed)
     blocker = tmp_path / "a_file"
     blocker.write_text("x")
     for argv in (["explore", "sphere"], ["demo"], ["sphere"]):
-        t = time.perf_counter()
         with pytest.raises(SystemExit) as e:
             main([*argv, "--out", str(blocker / "sub")])
-        assert e.value.code == 2 and time.perf_counter() - t < 5
+        assert e.value.code == 2
         assert "argument --out" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["report", str(tmp_path)])  # a folder without explore results
