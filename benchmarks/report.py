@@ -450,6 +450,44 @@ def update_scale(res: dict) -> str:
     return out + settings_line(data, "update_latency_scale.json", what)
 
 
+def planning(res: dict) -> str:
+    """Global re-plan and mesh-with-variance latency (``benchmarks/planning.py``): the paper's
+    planner against the fast one, plan quality, ``extract_mesh`` settings, targets."""
+    data = res["planning.json"]
+    r = data["results"]
+    head = ["n", "cells", "paper: re-plan", "fast: re-plan", "fast: mesh alone", "speed-up"]
+    head += ["warped length fast / paper", "target variance fast / paper"]
+    rows = []
+    for e in r["replan"]:
+        f, p, q = e["fast"], e["paper"], e["quality"]
+        rows.append(
+            [str(e["n"]), str(e["resolution"]), seconds(p["timing"]["median_s"])]
+            + [seconds(f["timing"]["median_s"]), seconds(f["mesh_timing"]["median_s"])]
+            + [f"{e['speedup']:.1f}x", f"{q['warped_length_ratio']:.4f}"]
+            + [f"{q['target_variance_ratio']:.4f}"]
+        )
+    m = r["mesh5000"]
+    mhead = [f"extract_mesh n = {m['n']}, resolution {m['resolution']}", "median", "CPU"]
+    mhead += ["max relative error of the vertex variance"]
+    mrows = []
+    for name in ("exact", "lowrank", "planning", "geometry_only"):
+        if name not in m:
+            continue
+        x = m[name]
+        err = x.get("variance_max_rel_error")
+        mrows.append(
+            [name.replace("_", " "), seconds(x["timing"]["median_s"])]
+            + [seconds(x["timing"]["median_cpu_s"]), "-" if err is None else f"{err:.1e}"]
+        )
+    targets = "; ".join(
+        f"{k}: {seconds(v['value_s'])} (target {v['target_s']:g} s, {v['verdict']})"
+        for k, v in r["targets"].items()
+    )
+    what = "medians of wall time (CPU time beside it), the box fitted to n contacts"
+    out = table(head, rows) + "\n\n" + table(mhead, mrows) + f"\n\nTargets: {targets}.\n\n"
+    return out + settings_line(data, "planning.json", what)
+
+
 #: the streaming results files, in the README's order
 STREAMING_FILES = ("streaming.json", "streaming_box.json", "streaming_1m.json")
 
@@ -466,6 +504,7 @@ SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "normals_bowl": (("normals_bowl.json",), normals_bowl),
     "rollout_throughput": (("rollout_throughput.json",), rollout_throughput),
     "streaming": (STREAMING_FILES, streaming),
+    "planning": (("planning.json",), planning),
 }
 
 
