@@ -64,7 +64,8 @@ def main(argv: list[str]) -> int:
                 run("bash", ROOT / ".ci" / "ensure-chromium")
                 run("bash", ROOT / ".ci" / "ensure-cc")
             # two workers, one test file each at a time (module fixtures compile once): the
-            # suite is ~13 min on one core of a 2-core machine, ~9 min on both
+            # suite took 12.9-13.6 min on the quiet 2-core development machine (2026-12-17),
+            # about 25 min of CPU, most of it XLA compiles
             run(PY, "-m", "pytest", "-q", "-n", "2", "--dist", "loadfile", *rest)
         elif task == "test-slow":
             # XLA's default compiler pipeline, as users get it (the default suite compiles

@@ -488,6 +488,30 @@ def planning(res: dict) -> str:
     return out + settings_line(data, "planning.json", what)
 
 
+def mesh_sdf(res: dict) -> str:
+    """The mesh SDF's grid path against its exact all-faces SDF (``benchmarks/mesh_sdf.py``)."""
+    data = res["mesh_sdf.json"]
+    cfg, objs = data["config"], data["results"]["objects"]
+    head = ["object (x2.5)", "faces", "index build", "dtype", "grid path", "exact (all faces)"]
+    head += ["speed-up", "max error within the band", "off the band / cell"]
+    rows = []
+    for name, o in objs.items():
+        for dt, x in o["dtypes"].items():
+            rows.append(
+                [name, f"{o['faces']:,}", seconds(o["build_s"]), dt]
+                + [seconds(x["grid_s"]["median"]), seconds(x["exact_s"]["median"])]
+                + [f"{x['speedup']:.0f}x ({'PASS' if x['pass'] else 'MISS'})"]
+                + [f"{x['max_err_in_band']:.1e}", f"{x['off_band_err_over_cell']:.2f}"]
+            )
+    o0 = next(iter(objs.values()))
+    what = (
+        f"median of {cfg['repeats']} batched calls on {cfg['n']} points (about half within the "
+        f"band of {o0['band']:g} m), cell {o0['cell']:g} m, at most {o0['window']} candidate "
+        f"faces a query; target speed-up {data['results']['target_speedup']:g}x"
+    )
+    return table(head, rows) + "\n\n" + settings_line(data, "mesh_sdf.json", what)
+
+
 #: the streaming results files, in the README's order
 STREAMING_FILES = ("streaming.json", "streaming_box.json", "streaming_1m.json")
 
@@ -505,6 +529,7 @@ SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "rollout_throughput": (("rollout_throughput.json",), rollout_throughput),
     "streaming": (STREAMING_FILES, streaming),
     "planning": (("planning.json",), planning),
+    "mesh_sdf": (("mesh_sdf.json",), mesh_sdf),
 }
 
 
