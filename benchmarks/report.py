@@ -512,6 +512,32 @@ def mesh_sdf(res: dict) -> str:
     return table(head, rows) + "\n\n" + settings_line(data, "mesh_sdf.json", what)
 
 
+def peers(res: dict) -> str:
+    """jaxgpis against other GP libraries (``benchmarks/peers.py``): add one observation and
+    predict mean and variance at the queries, median, and the ratio to jaxgpis."""
+    data = res["peers.json"]
+    cfg, r = data["config"], data["results"]
+    names = [p for p in ("jaxgpis", "tinygp", "sklearn", "numpy", "gpytorch")
+             if p not in r["skipped"]]  # fmt: skip
+    head = ["n"] + [{"numpy": "numpy/scipy refit"}.get(p, p) for p in names]
+    rows = []
+    for row in r["rows"]:
+        cells = [str(row["n"])]
+        for p in names:
+            x = row.get(p)
+            t = None if x is None else seconds(x["timing"]["median"])
+            cells.append("-" if x is None else f"{t} ({x['ratio_to_jaxgpis']:.1f}x)")
+        rows.append(cells)
+    vers = ", ".join(f"{k} {v}" for k, v in r["versions"].items())
+    what = (
+        f"add one observation and predict mean and variance at {cfg['n_query']} points, paper's "
+        f"kernel ({cfg['kernel']}, l = {cfg['l']:g}, sigma_n = {cfg['sigma_n']:g}), float64, one "
+        f"BLAS thread; (ratio to jaxgpis); every peer's posterior within "
+        f"{r['largest_difference_from_numpy']:.1e} of numpy's; {vers}"
+    )
+    return table(head, rows) + "\n\n" + settings_line(data, "peers.json", what)
+
+
 #: the streaming results files, in the README's order
 STREAMING_FILES = ("streaming.json", "streaming_box.json", "streaming_1m.json")
 
@@ -530,6 +556,7 @@ SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "streaming": (STREAMING_FILES, streaming),
     "planning": (("planning.json",), planning),
     "mesh_sdf": (("mesh_sdf.json",), mesh_sdf),
+    "peers": (("peers.json",), peers),
 }
 
 
