@@ -33,8 +33,8 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
-import mpmath as mp  # noqa: E402
 import numpy as np  # noqa: E402
+from _mpref import mp_mean  # noqa: E402
 
 import jaxgpis as gp  # noqa: E402
 import jaxgpis.gpis.factor as _factor  # noqa: E402
@@ -45,25 +45,6 @@ TOLERANCES = {
     "eps^(2/3)": lambda dt: float(jnp.finfo(dt).eps) ** (2.0 / 3.0),
     "100 eps": lambda dt: 100.0 * float(jnp.finfo(dt).eps),
 }
-
-
-def mp_mean(X, y, length_scale, noise, m, Q, dps=40):
-    mp.mp.dps = dps
-    Xm = [[mp.mpf(v) for v in r] for r in np.asarray(X, np.float64).tolist()]
-    l2 = mp.mpf(float(length_scale)) ** 2
-
-    def k(a, b):
-        return 1 / mp.sqrt(sum((ai - bi) ** 2 for ai, bi in zip(a, b, strict=True)) + l2)
-
-    n = len(Xm)
-    G = mp.matrix(n, n)
-    for i in range(n):
-        for j in range(i, n):
-            G[i, j] = G[j, i] = k(Xm[i], Xm[j])
-        G[i, i] += mp.mpf(float(noise)) ** 2
-    b = mp.cholesky_solve(G, mp.matrix([mp.mpf(float(v)) - mp.mpf(m) for v in y]))
-    Qm = [[mp.mpf(v) for v in q] for q in np.asarray(Q, np.float64).tolist()]
-    return np.asarray([float(mp.mpf(m) + sum(k(q, Xm[i]) * b[i] for i in range(n))) for q in Qm])
 
 
 def model(seed, dtype):

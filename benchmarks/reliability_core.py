@@ -39,6 +39,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from _mpref import mp_mean  # noqa: E402
 
 import jaxgpis as gp  # noqa: E402
 from jaxgpis.io import atomic_write  # noqa: E402
@@ -306,30 +307,6 @@ def nan_query_gives_nan_everywhere():
 # ---------------------------------------------------------------------------------- conditioning
 
 
-def _mp_mean(X, y, l, sn, m, Q, dps=40):
-    import mpmath as mp
-
-    mp.mp.dps = dps
-    n = len(X)
-    Xm = [[mp.mpf(v) for v in r] for r in np.asarray(X, np.float64).tolist()]
-    l2 = mp.mpf(float(l)) ** 2
-
-    def k(a, b):
-        return 1 / mp.sqrt(sum((ai - bi) ** 2 for ai, bi in zip(a, b, strict=True)) + l2)
-
-    G = mp.matrix(n, n)
-    for i in range(n):
-        for j in range(i, n):
-            G[i, j] = G[j, i] = k(Xm[i], Xm[j])
-        G[i, i] += mp.mpf(float(sn)) ** 2
-    b = mp.cholesky_solve(G, mp.matrix([mp.mpf(float(v)) - mp.mpf(m) for v in y]))
-    out = []
-    for q in np.asarray(Q, np.float64).tolist():
-        qm = [mp.mpf(v) for v in q]
-        out.append(float(mp.mpf(m) + sum(k(qm, Xm[i]) * b[i] for i in range(n))))
-    return np.asarray(out)
-
-
 def _cluster(seed, k=10, delta=1e-7):
     rng = np.random.default_rng(seed)
     P = rng.normal(size=(20, 3))
@@ -360,7 +337,7 @@ def _conditioning_case(dtype, mode, seed):
     if len(keep) == 0:
         return True, f"{mode}: rejected, status {int(s.status)}"
     mu = np.asarray(gp.predict(s, Q)[0], np.float64)
-    ref = _mp_mean(X[keep], y[keep], 0.2, float(s.params.noise), 1.0, Q)
+    ref = mp_mean(X[keep], y[keep], 0.2, float(s.params.noise), 1.0, Q)
     err = np.abs(mu - ref)
     tol = ACCURACY[np.dtype(dtype).name]
     held = bool(np.all(err <= tol))
