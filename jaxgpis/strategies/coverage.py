@@ -30,10 +30,9 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from jaxgpis import surface
-from jaxgpis.acquisition import Acquisition, variance
 from jaxgpis.gpis import GPISError, GPISState
-from jaxgpis.strategies.global_path import edge_weights, mesh_edges, truncate_path
-from jaxgpis.strategies.policies import GlobalMemory, Observation, Plan
+from jaxgpis.strategies.global_path import edge_weights, mesh_edges
+from jaxgpis.strategies.policies import GlobalPolicy, Observation
 
 __all__ = ["CoveragePath", "CoveragePolicy", "contact_points", "coverage_path"]
 
@@ -135,7 +134,7 @@ def coverage_path(
 
 
 @dataclasses.dataclass(frozen=True)
-class CoveragePolicy:
+class CoveragePolicy(GlobalPolicy):
     """Ours: receding-horizon paths to the estimated surface's point farthest from every
     contact (see the module docstring).
 
@@ -151,41 +150,20 @@ class CoveragePolicy:
             :class:`~jaxgpis.strategies.GlobalPolicy`.
     """
 
-    acquisition: Acquisition = variance
-    t_star: float = 0.5
-    min_horizon: float = 0.05
-    plan_resolution: int = 32
-    spacing: float = 0.01
     d0: float = 0.02
-    min_samples: int = 2
-    tabu_radius: float = 0.1
-    tabu_travel: float = 1.0
     name: str = "coverage"
 
-    def init(self, seed: int) -> GlobalMemory:
-        return GlobalMemory()
-
-    def plan(self, pstate: GlobalMemory | None, obs: Observation) -> tuple[Plan, GlobalMemory]:
-        mem = GlobalMemory() if pstate is None else pstate
-        n = int(obs.state.n)
-        failed, tabu = mem.update(obs, self.min_samples, self.tabu_travel)
-        greedy = Plan.greedy(self.acquisition, replan_after=self.min_horizon)
-        if obs.stalled or failed:
-            return greedy, GlobalMemory(n, None, tabu)
-        mesh = surface.extract_mesh(
+    def planning_mesh(self, obs: Observation) -> surface.SurfaceMesh:
+        return surface.extract_mesh(
             obs.state, obs.bounds, self.plan_resolution, with_variance=False
         )
-        if mesh.is_empty:
-            return greedy, GlobalMemory(n, None, tabu)
-        path = coverage_path(
+
+    def find_path(self, obs: Observation, mesh: surface.SurfaceMesh, exclude) -> CoveragePath:
+        return coverage_path(
             mesh,
             obs.position,
             contact_points(obs.state),
             self.d0,
-            exclude=GlobalMemory.points(tabu),
+            exclude=exclude,
             exclude_radius=self.tabu_radius,
         )
-        pts = truncate_path(path.points, self.t_star, self.min_horizon)
-        if len(pts) < 2 and path.length < self.spacing:
-            pts = path.points
-        return Plan.path(pts), GlobalMemory(n, mesh.vertices[path.target], tabu)

@@ -268,6 +268,22 @@ class GlobalPolicy:
     def init(self, seed: int) -> GlobalMemory:
         return GlobalMemory()
 
+    def planning_mesh(self, obs: Observation) -> surface.SurfaceMesh:
+        """The mesh a plan is found on (:func:`jaxgpis.surface.planning_mesh`)."""
+        return _mesh(obs, self.plan_resolution)
+
+    def find_path(self, obs: Observation, mesh: surface.SurfaceMesh, exclude):
+        """The path to the next target on ``mesh`` (eq. 29), avoiding the ``exclude`` points
+        (failed targets) within ``tabu_radius``; subclasses change the target rule here."""
+        return global_path(
+            obs.state,
+            obs.position,
+            mesh,
+            self.acquisition,
+            exclude=exclude,
+            exclude_radius=self.tabu_radius,
+        )
+
     def plan(self, pstate: GlobalMemory | None, obs: Observation) -> tuple[Plan, GlobalMemory]:
         mem = GlobalMemory() if pstate is None else pstate
         n = int(obs.state.n)
@@ -275,17 +291,10 @@ class GlobalPolicy:
         greedy = Plan.greedy(self.acquisition, replan_after=self.min_horizon)
         if obs.stalled or failed:
             return greedy, GlobalMemory(n, None, tabu)
-        mesh = _mesh(obs, self.plan_resolution)
+        mesh = self.planning_mesh(obs)
         if mesh.is_empty:
             return greedy, GlobalMemory(n, None, tabu)
-        path = global_path(
-            obs.state,
-            obs.position,
-            mesh,
-            self.acquisition,
-            exclude=GlobalMemory.points(tabu),
-            exclude_radius=self.tabu_radius,
-        )
+        path = self.find_path(obs, mesh, GlobalMemory.points(tabu))
         pts = truncate_path(path.points, self.t_star, self.min_horizon)
         if len(pts) < 2 and path.length < self.spacing:
             pts = path.points
