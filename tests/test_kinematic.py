@@ -115,6 +115,35 @@ def test_slide_step_wraps_around_a_convex_edge():
     assert q[0] < 0.25 - 1e-3 and q[2] == pytest.approx(0.125, abs=1e-6)  # on the top face now
 
 
+def test_slide_step_is_not_pinned_by_a_wrong_gp_normal():
+    """Regression (global on the banana x2.5 stalled at 0.64 m): where the GP's normal is far
+    from the true one, a step along the GP tangent points out of the true surface and its
+    projection lands back where it started. The step is then taken in the sensed tangent
+    plane: the probe moves a full step along the true surface."""
+    import jaxgpis as gp
+
+    sphere = shapes.Sphere(radius=0.1)
+    # a GP of the plane z = 0 (normal +z) at a point where the sphere's normal is +x
+    g = np.linspace(-0.03, 0.03, 4)
+    X = np.array([[0.1 + a, b, 0.0] for a in g for b in g] + [[0.1, 0.0, 0.05]])
+    y = np.r_[np.zeros(16), 1.0]
+    s = gp.fit(gp.GPISParams(), X, y)
+    n_gp = np.asarray(gp.normal(s, jnp.array([0.1, 0.0, 0.0])))
+    assert n_gp[2] > 0.99  # the GP's normal really is wrong there
+    p = jnp.array([0.1, 0.0, 0.0])
+    d = jnp.array([1.0, 0.3, 0.0]) / np.hypot(1.0, 0.3)  # in the GP tangent plane
+    step = 0.01
+    q = np.asarray(K.slide_step(sphere, s, p, d, step))
+    assert abs(np.linalg.norm(q) - 0.1) < 1e-6  # on the true surface
+    # the old step: the closest point of p + step d on the sphere, 2.9 mm away (pinned)
+    old = np.asarray(p + step * d)
+    old = 0.1 * old / np.linalg.norm(old)
+    assert np.linalg.norm(old - np.asarray(p)) < 0.5 * step
+    moved = np.linalg.norm(q - np.asarray(p))
+    assert 0.8 * step < moved < 1.2 * step, moved
+    assert q[1] > 0.8 * step  # along the sensed tangent (+y), not along the true normal
+
+
 def test_normal_observations_in_the_simulator():
     """normals="tangent": 3 GP rows per contact, and the GP normal at the contacts follows the
     true normal there."""

@@ -74,17 +74,36 @@ def slide_step(
     inward normal until contact (what the normal-velocity task of eq. 11 does), so the probe
     wraps around convex edges instead of sticking to them; a final closest-point projection puts
     it exactly on the true surface. If that lands more than 1.5 steps away (a poor early normal),
-    the closest-point projection of the stepped point is used instead."""
-    q = p + step * d
-    n = gpis.normal(state, q)
-    n_true = jax.grad(shape.sdf)(q)
-    n = jnp.where(jnp.linalg.norm(n) > 0.5, n, n_true / jnp.maximum(jnp.linalg.norm(n_true), 1e-12))
-    along = project_to_surface(
-        shape, jax.lax.fori_loop(0, iters, lambda _, x: x - shape.sdf(x) * n, q)
+    the closest-point projection of the stepped point is used instead.
+
+    A step that does not move the probe (less than half a step: ``d``, in the GP's tangent
+    plane, points into or out of the true surface where the GP's normal is far off) is taken
+    again along ``d`` projected into the tangent plane of the sensed contact normal (the true
+    normal at ``p``), so a wrong GP normal cannot pin the probe in place."""
+
+    def one(d):
+        q = p + step * d
+        n = gpis.normal(state, q)
+        n_true = jax.grad(shape.sdf)(q)
+        n = jnp.where(
+            jnp.linalg.norm(n) > 0.5, n, n_true / jnp.maximum(jnp.linalg.norm(n_true), 1e-12)
+        )
+        along = project_to_surface(
+            shape, jax.lax.fori_loop(0, iters, lambda _, x: x - shape.sdf(x) * n, q)
+        )
+        closest = project_to_surface(shape, q)
+        # a poor early normal can send the ray far across the object: keep steps local
+        return jnp.where(jnp.linalg.norm(along - p) <= 1.5 * step, along, closest)
+
+    first = one(d)
+    n_p = jax.grad(shape.sdf)(p)
+    n_p = n_p / jnp.maximum(jnp.linalg.norm(n_p), 1e-12)
+    t = d - jnp.dot(d, n_p) * n_p
+    t_norm = jnp.linalg.norm(t)
+    retry = (jnp.linalg.norm(first - p) < 0.5 * step) & (t_norm > 1e-6)
+    return jax.lax.cond(
+        retry, lambda: one(t / jnp.maximum(t_norm, 1e-12)), lambda: first
     )
-    closest = project_to_surface(shape, q)
-    # a poor early normal can send the ray far across the object: keep steps local
-    return jnp.where(jnp.linalg.norm(along - p) <= 1.5 * step, along, closest)
 
 
 def ray_cast(shape: Shape, origin, direction, max_distance: float = 3.0, tol: float = 1e-6):
