@@ -101,9 +101,7 @@ def slide_step(
     t = d - jnp.dot(d, n_p) * n_p
     t_norm = jnp.linalg.norm(t)
     retry = (jnp.linalg.norm(first - p) < 0.5 * step) & (t_norm > 1e-6)
-    return jax.lax.cond(
-        retry, lambda: one(t / jnp.maximum(t_norm, 1e-12)), lambda: first
-    )
+    return jax.lax.cond(retry, lambda: one(t / jnp.maximum(t_norm, 1e-12)), lambda: first)
 
 
 def ray_cast(shape: Shape, origin, direction, max_distance: float = 3.0, tol: float = 1e-6):
