@@ -35,7 +35,7 @@ from jaxgpis.io import (
     read_jsonl,
     remove_stale_temporaries,
 )
-from jaxgpis.sim.kinematic import MODELS, STRATEGIES
+from jaxgpis.sim.kinematic import MODELS, RECOMMENDED_MODEL, STRATEGIES
 
 PHYSICS = ("ideal", "mjx", "c")
 PRIMITIVES = {  # name: (constructor argument names, example)
@@ -160,6 +160,8 @@ def _explore_config(ap, args) -> dict:
         over["plan_resolution"] = min(32, args.resolution)
     if args.model is not None:
         over["model"] = args.model
+    elif args.physics == "ideal":  # the physics loops run the paper's model
+        over["model"] = RECOMMENDED_MODEL
     try:
         ExploreConfig(**over)
     except (TypeError, ValueError) as e:
@@ -173,7 +175,7 @@ def _settings(args, tag: str, over: dict) -> dict:
         "tag": tag,
         "budget": args.budget,
         "physics": args.physics,
-        "model": args.model or "paper",
+        "model": over.get("model", "paper"),
         "config": over,
     }
 
@@ -542,7 +544,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(parser=e)
     e.add_argument("object", metavar="OBJECT", help=OBJECT_HELP)
     e.add_argument("--strategies", **strat)
-    e.add_argument("--model", choices=MODELS, default=None, help="surface model (paper)")
+    e.add_argument(
+        "--model",
+        choices=MODELS,
+        default=None,
+        help=f"surface model (default {RECOMMENDED_MODEL}, the one benchmarks/shapes.py "
+        "recommends; paper: the paper's GPIS; --physics mjx|c run the paper's)",
+    )
     e.add_argument("--budget", type=positive_float, default=2.0, help="travel per run (m)")
     e.add_argument("--seeds", type=positive_int, default=1, help="number of seeds")
     e.add_argument("--normals", choices=("none", "tangent", "gradient"), default="none")

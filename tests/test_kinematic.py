@@ -240,3 +240,24 @@ def test_greedy_run_is_explore_greedy_as_a_pure_function():
     assert not np.allclose(np.asarray(batch.path[0, :10]), np.asarray(batch.path[1, :10]))
     with pytest.raises(ValueError, match="capacity"):
         jax.vmap(lambda b: K.greedy_run(BOX, budget=b))(jnp.array([0.1, 0.2]))
+
+
+def test_explore_defaults_to_the_recommended_configuration(monkeypatch):
+    """explore(shape) runs the configuration the shape benchmark recommends; naming a strategy
+    keeps the config's model (the paper's by default), so the paper's configuration is one
+    argument away; a model named explicitly wins."""
+    seen = []
+
+    def record(run, rec, policy, p):
+        seen.append((getattr(policy, "name", None), run.cfg.model))
+        return "ok"
+
+    monkeypatch.setattr(K, "drive", record)
+    sphere = shapes.Sphere(radius=0.15)
+    K.explore(sphere, budget=0.1, key=0, **FAST)
+    K.explore(sphere, "greedy", budget=0.1, key=0, **FAST)
+    K.explore(sphere, budget=0.1, key=0, model="paper", **FAST)
+    K.explore(sphere, budget=0.1, key=0, config=K.ExploreConfig(**FAST))
+    rec_s, rec_m = K.RECOMMENDED_STRATEGY, K.RECOMMENDED_MODEL
+    assert seen == [(rec_s, rec_m), ("greedy", "paper"), (rec_s, "paper"), (rec_s, "paper")]
+    assert rec_m != "paper" and rec_s in K.STRATEGIES and rec_m in K.MODELS

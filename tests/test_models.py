@@ -159,8 +159,14 @@ def test_a_prior_is_used_only_where_it_explains_the_data():
     assert not spec.accepts(ball, hole)
     assert not spec.accepts(ball._replace(cost=jnp.asarray(1e-3)), outside)
     assert not spec.accepts(ball._replace(weight=jnp.asarray(0.0)), outside)
-    # the superquadric-prior models of before accept any successful fit
-    assert K.model_spec("prior").accepts(ball._replace(cost=jnp.asarray(1.0)), hole)
+    # "prior" refuses a shape that fills free space but not a poor fit; it keeps its last
+    # accepted prior when a re-fit is refused (multiscale puts back the constant mean)
+    prior = K.model_spec("prior")
+    assert prior.accepts(ball._replace(cost=jnp.asarray(1.0)), outside)
+    assert not prior.accepts(ball, hole)
+    assert prior.keep_prior_on_reject and not spec.keep_prior_on_reject
+    # "prior_free" accepts any successful fit
+    assert K.model_spec("prior_free").accepts(ball._replace(cost=jnp.asarray(1.0)), hole)
 
 
 @pytest.mark.slow

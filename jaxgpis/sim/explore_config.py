@@ -73,6 +73,8 @@ class ModelSpec:
         switch_without_prior: switch from ``start_params`` to ``params`` at the first fit
             even when it is rejected (with the constant prior mean); otherwise the model waits
             for an accepted fit.
+        keep_prior_on_reject: a rejected re-fit keeps the last accepted prior (instead of
+            putting back the constant prior mean).
     """
 
     params: GPISParams
@@ -83,6 +85,7 @@ class ModelSpec:
     prior_max_cost: float = math.inf
     prior_max_free_inside: float = 1.0
     switch_without_prior: bool = False
+    keep_prior_on_reject: bool = False
 
     def free_inside(self, prior: priors.PriorParams, free) -> float:
         """Fraction of the ``(k, 3)`` free-space points ``free`` more than 5 mm inside the
@@ -111,8 +114,12 @@ def model_spec(model: str) -> ModelSpec:
 
     * ``"paper"``: the paper's GPIS (constant prior mean 1, IMQ ``l = 0.2``, ``sigma_n = 0.3``),
       free space labelled 1.
-    * ``"prior"``: the paper's GPIS until the first superquadric prior fit, then a Matern-5/2
-      (``l = 0.1``, ``sigma_n = 0.1``) residual GP on that prior.
+    * ``"prior"``: the paper's GPIS until the first accepted superquadric prior fit, then a
+      Matern-5/2 (``l = 0.1``, ``sigma_n = 0.1``) residual GP on that prior. A fit is accepted
+      only if at most 2 % of the free space the sensor has seen (the path off the surface, the
+      points out along the sensed contact normals, the model's free rows) lies inside it: a
+      superquadric that fills a torus's hole is refused (measured on the torus, global, 4 m:
+      13.6 % -> 7.1 % Hausdorff). A refused re-fit keeps the last accepted prior.
     * ``"free"``: a distance-valued GPIS: Matern-5/2 ``l = 0.1``, ``sigma_n = 0.1``, constant
       prior mean 1; every contact also records the free points 2, 5 and 10 cm out along its
       normal, and every free point (these, the approach, the touch approaches) is labelled
@@ -134,7 +141,9 @@ def model_spec(model: str) -> ModelSpec:
     if model == "paper":
         return ModelSpec(paper, paper)
     if model == "prior":
-        return ModelSpec(residual, paper, prior=True)
+        return ModelSpec(
+            residual, paper, prior=True, prior_max_free_inside=0.02, keep_prior_on_reject=True
+        )
     if model == "free":
         return ModelSpec(residual, residual, free_offsets=FREE_OFFSETS, distance_labels=True)
     if model == "prior_free":

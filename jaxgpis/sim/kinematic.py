@@ -247,7 +247,13 @@ class Run:
             jnp.asarray(Xp, dtype), jnp.asarray(mask), jnp.asarray(Fp, dtype), jnp.asarray(fmask)
         )
         spec = cfg.spec
-        free_rows = self.free_rows() if spec.prior_max_free_inside < 1.0 else np.zeros((0, 3))
+        # the gate's free space: the model's free rows, and the fit's own free points (the
+        # path off the surface and the points out along the sensed normals)
+        free_rows = (
+            np.vstack([self.free_rows(), F])
+            if spec.prior_max_free_inside < 1.0
+            else np.zeros((0, 3))
+        )
         accepted = spec.accepts(prior, free_rows)
         if self.progress:
             print(
@@ -276,8 +282,8 @@ class Run:
         if switch:
             return  # no acceptable shape yet: stay with the model before the prior
         if not accepted:
-            if self.state.prior is None:
-                return  # no acceptable shape: keep the constant prior mean
+            if self.state.prior is None or spec.keep_prior_on_reject:
+                return  # no acceptable shape: keep the prior mean the state has
             prior = priors.constant_prior(float(self.state.params.prior_mean), dtype)
         state = _set_prior_jit(self.state, prior)
         if int(state.status) == gpis.Status.OK:
@@ -517,7 +523,7 @@ def drive(run: Run, rec: Recorder, policy: Policy, p: np.ndarray) -> str:
 
 def explore(
     shape: Shape,
-    strategy: str | Policy = "greedy",
+    strategy: str | Policy | None = None,
     budget: float = 4.0,
     params: GPISParams | None = None,
     key: Any = None,
@@ -531,8 +537,13 @@ def explore(
 
     Args:
         shape: the true object (:mod:`jaxgpis.shapes`).
-        strategy: one of ``"greedy"``, ``"global"``, ``"random_probe"``, ``"active_probe"``,
-            ``"greedy_global"``, or any policy object (:mod:`jaxgpis.strategies.policies`).
+        strategy: one of :data:`STRATEGIES` (``"greedy"``, ``"global"``, ``"random_probe"``,
+            ``"active_probe"``, ``"greedy_global"``, ``"coverage"``, ``"level_set"``), or any
+            policy object (:mod:`jaxgpis.strategies.policies`). ``None`` (the default): the
+            recommended configuration measured by ``benchmarks/shapes.py``,
+            :data:`RECOMMENDED_STRATEGY` with :data:`RECOMMENDED_MODEL` (unless ``config`` or a
+            ``model=`` override names the model). Naming a strategy keeps the config's model,
+            the paper's by default: ``explore(shape, "greedy")`` is the paper's configuration.
         budget: travel length (m) after the first contact.
         params: GPIS hyperparameters (the paper's by default).
         key: ``jax.random`` key or int seed (random probing, metric sampling).
@@ -554,6 +565,10 @@ def explore(
             inside the object, or a float32 run too far from the origin
             (:data:`FLOAT32_RESOLUTION_RATIO`), all before the exploration starts.
     """
+    if strategy is None:
+        strategy = RECOMMENDED_STRATEGY
+        if config is None and "model" not in overrides:
+            overrides = {**overrides, "model": RECOMMENDED_MODEL}
     if isinstance(strategy, str) and strategy not in STRATEGIES:
         raise ValueError(f"unknown strategy {strategy!r}; use one of {STRATEGIES}")
     if not (budget > 0 and math.isfinite(budget)):
