@@ -120,7 +120,7 @@ def shapes(res: dict) -> str:
         return med_range(s["median"], s["min"], s["max"], s["n"], fmt)
 
     head = ["object", "strategy", "model"] + [f"H % at {t:g} m" for t in cps]
-    head += [f"C % at {cps[-1]:g} m", f"U at {cps[-1]:g} m", "travel to H <= 5 %"]
+    head += [f"C % at {cps[-1]:g} m", f"U at {cps[-1]:g} m", "travel to H <= 5 %", "runs not ok"]
     rows = []
     for obj in st["objects"]:
         for strat in st["strategies"]:
@@ -133,17 +133,92 @@ def shapes(res: dict) -> str:
                     [obj, strat, model]
                     + [cell(by[obj, strat, model, t]["hausdorff_pct"]) for t in cps]
                     + [cell(last["chamfer_pct"], "{:.2f}"), cell(last["uncertainty"], "{:.2f}")]
-                    + ["not reached" if reach is None else f"{reach:g} m"]
+                    + ["not reached" if reach is None else f"{reach:.2f} m"]
+                    + [", ".join(by[obj, strat, model, None].get("not_ok", [])) or "-"]
                 )
     missing = data.get("missing_runs", [])
+    pairs = (
+        f"strategy:model pairs {', '.join(st['configs'])}"
+        if "configs" in st
+        else f"{len(st['strategies'])} strategies x {len(st['models'])} models"
+    )
     what = (
-        f"{len(st['objects'])} objects x {len(st['strategies'])} strategies x "
-        f"{len(st['models'])} models x {st['seeds']} seeds, {st['budget_m']:g} m, checkpoints "
+        f"{len(st['objects'])} objects x {pairs} x {st['seeds']} seeds, "
+        f"{st['budget_m']:g} m, checkpoints "
         f"{', '.join(f'{t:g}' for t in cps)} m, metric meshes at {st['mesh_resolution']} cells "
         f"per axis, {st['hausdorff_samples']} surface samples, {st['dtype']}, "
         f"{st['simulator']}; median [min, max] over the seeds; {len(missing)} runs missing"
     )
-    return table(head, rows) + "\n\n" + settings_line(data, "shapes.json", what)
+    out = table(head, rows) + "\n\n" + settings_line(data, "shapes.json", what)
+    checks = data.get("targets", [])
+    if checks:
+        rec = st.get("recommended", {})
+        n_pass = sum(bool(c["pass"]) for c in checks)
+        out += (
+            f"\n\nTargets for the recommended configuration ({rec.get('strategy')} + "
+            f"{rec.get('model')}): {n_pass} of {len(checks)} PASS; the MISSes:\n\n"
+            + "\n".join(f"- {c['target']}" for c in checks if not c["pass"])
+        )
+    return out
+
+
+def shape_claims(res: dict) -> str:
+    """The paper's Fig. 3e/3f claims against the shape benchmark's medians: per object and
+    sliding configuration, whether it is below both touch-probing baselines (random and active,
+    under the paper's model) in U (Fig. 3e) and in Hausdorff (Fig. 3f) at each checkpoint from
+    1 m on."""
+    data = res["shapes.json"]
+    st = data["settings"]
+    cps = [t for t in st["checkpoints_m"] if t >= 1.0]
+    by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
+    rec = st.get("recommended", {})
+    rec_pair = (rec.get("strategy"), rec.get("model"))
+    pairs = [tuple(c.split(":")) for c in st.get("configs", [])] or [
+        (s, m) for m in st["models"] for s in st["strategies"]
+    ]
+    sliding = [p for p in pairs if p[0] not in ("random_probe", "active_probe")]
+    probes = ("random_probe", "active_probe")
+
+    def med(obj, strat, model, t, field):
+        r = by.get((obj, strat, model, t))
+        return None if r is None else r[field]["median"]
+
+    def verdict(obj, pair, t, field):
+        a = med(obj, *pair, t, field)
+        bs = [med(obj, p, "paper", t, field) for p in probes]
+        if a is None or any(b is None for b in bs):
+            return "-"
+        return "yes" if all(a < b for b in bs) else "no"
+
+    head = ["object", "configuration"]
+    head += [f"U below both probes at {t:g} m" for t in cps]
+    head += [f"H below both probes at {t:g} m" for t in cps]
+    rows = []
+    counts = {}
+    for obj in st["objects"]:
+        for pair in sliding:
+            if (obj, *pair, cps[-1] if cps else None) not in by:
+                continue
+            u = [verdict(obj, pair, t, "uncertainty") for t in cps]
+            h = [verdict(obj, pair, t, "hausdorff_m") for t in cps]
+            name = f"{pair[0]} + {pair[1]}" + (" (recommended)" if pair == rec_pair else "")
+            rows.append([obj, name, *u, *h])
+            c = counts.setdefault(name, [0, 0, 0, 0])
+            c[0] += u.count("yes")
+            c[1] += len(u) - u.count("-")
+            c[2] += h.count("yes")
+            c[3] += len(h) - h.count("-")
+    tally = "; ".join(
+        f"{name}: U below both in {c[0]} of {c[1]}, Hausdorff below both in {c[2]} of {c[3]} "
+        "(object, travel) cells"
+        for name, c in counts.items()
+    )
+    return (
+        table(head, rows)
+        + "\n\n"
+        + f"*From `benchmarks/results/shapes.json` (medians over {st['seeds']} seeds; the probes "
+        f"under the paper's model). {tally}.*"
+    )
 
 
 def update_latency(res: dict) -> str:
@@ -545,6 +620,7 @@ STREAMING_FILES = ("streaming.json", "streaming_box.json", "streaming_1m.json")
 #: README section name -> (results files it reads, builder)
 SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "shapes": (("shapes.json",), shapes),
+    "shape_claims": (("shapes.json",), shape_claims),
     "update_latency": (("update_latency.json",), update_latency),
     "update_scale": (("update_latency_scale.json",), update_scale),
     "extract_mesh": (("update_latency.json",), extract_mesh),

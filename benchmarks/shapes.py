@@ -45,8 +45,16 @@ from jaxgpis.sim import kinematic  # noqa: E402
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 TRAVELS = (0.5, 1.0, 2.0, 4.0, 8.0)
-STRATEGIES = ("greedy", "global", "greedy_global", "random_probe", "active_probe")
-SLIDING = ("greedy", "global", "greedy_global")
+STRATEGIES = (
+    "greedy",
+    "global",
+    "greedy_global",
+    "coverage",
+    "level_set",
+    "random_probe",
+    "active_probe",
+)
+SLIDING = ("greedy", "global", "greedy_global", "coverage", "level_set")
 PROBING = ("random_probe", "active_probe")
 
 
@@ -105,14 +113,15 @@ def run_one(
         on_checkpoint=checkpoint,
         **settings,
     )
-    at = {
-        str(t): {
-            "hausdorff": res.at(t, "hausdorff"),
-            "chamfer": res.at(t, "chamfer"),
-            "uncertainty": res.at(t, "uncertainty"),
-        }
-        for t in cps
-    }
+    at, last = {}, None
+    for t in cps:
+        row = {f: res.at(t, f) for f in ("hausdorff", "chamfer", "uncertainty")}
+        if not all(math.isfinite(v) for v in row.values()) and last is not None:
+            # a run that stopped early (status "stalled"/"threshold") keeps what it learned:
+            # its later checkpoints carry its last metrics (flagged; the status says why)
+            row = {**last, "carried": True}
+        at[str(t)] = row
+        last = {f: row[f] for f in ("hausdorff", "chamfer", "uncertainty")}
     reach = experiments.travel_to_reach(res, 0.05 * diag)
     return {
         "kind": "run",
@@ -127,6 +136,7 @@ def run_one(
         "final_travel_m": float(res.travel[-1]) if len(res.travel) else 0.0,
         "n_points": int(res.state.n),
         "seconds": time.perf_counter() - t0,
+        "loadavg": os.getloadavg()[0],
     }
 
 
@@ -171,6 +181,7 @@ def summarise(runs: list[dict], budget: float, checkpoints=None) -> list[dict]:
                     "uncertainty": _stats(u),
                 }
             )
+        not_ok = sorted(f"seed {r['seed']}: {r['status']}" for r in rs if r["status"] != "ok")
         reach = [r["travel_to_5pct_m"] for r in rs]
         med = float(np.median([x if x is not None else math.inf for x in reach]))
         rows.append(
@@ -181,6 +192,7 @@ def summarise(runs: list[dict], budget: float, checkpoints=None) -> list[dict]:
                 # None: not reached within the budget (strict JSON has no Infinity)
                 "travel_to_5pct_m": reach,
                 "travel_to_5pct_median_m": med if math.isfinite(med) else None,
+                "not_ok": not_ok,
             }
         )
     return rows
@@ -213,14 +225,67 @@ def targets(rows: list[dict], model: str, strategy: str, budget: float) -> list[
             out.append((f"{obj}: Chamfer <= 1.5 % at 4 m (median {c})", c is not None and c <= 1.5))
         for t in (t for t in (1.0, 2.0, 4.0, 8.0) if t <= budget + 1e-9):
             for base in PROBING:
+                bm = _baseline_model(rows, obj, base, model)
                 for field, name in (("hausdorff_m", "Hausdorff"), ("uncertainty", "U")):
                     a = _median(rows, obj, strategy, model, t, field)
-                    b = _median(rows, obj, base, model, t, field)
+                    b = _median(rows, obj, base, bm, t, field)
                     if a is None or b is None:
                         continue
                     out.append(
                         (f"{obj}: {name} below {base} at {t:g} m ({a:.4g} vs {b:.4g})", a < b)
                     )
+        mine = _reach(rows, obj, strategy, model)
+        for base in PROBING:
+            theirs = _reach(rows, obj, base, _baseline_model(rows, obj, base, model))
+            if mine is False or theirs is False:
+                continue  # not run
+            out.append(
+                (
+                    f"{obj}: Hausdorff <= 5 % with less travel than {base} "
+                    f"({_fmt_reach(mine)} vs {_fmt_reach(theirs)})",
+                    mine is not None and (theirs is None or mine < theirs),
+                )
+            )
+    return out
+
+
+def _load_range(runs: list[dict]):
+    loads = [r["loadavg"] for r in runs if r.get("loadavg") is not None]
+    return [min(loads), max(loads)] if loads else None
+
+
+def _baseline_model(rows, obj, strat, model) -> str:
+    """The model a probing baseline is compared under: the same model where it was run, else
+    the paper's (a touch prober never reaches ``prior_min_contacts``, so under ``"prior"`` it
+    runs the paper's model throughout: the same runs)."""
+    if any((r["object"], r["strategy"], r["model"]) == (obj, strat, model) for r in rows):
+        return model
+    return "paper"
+
+
+def _reach(rows, obj, strat, model):
+    """Median travel to Hausdorff <= 5 % (None: not reached; False: no such runs)."""
+    for r in rows:
+        if (r["object"], r["strategy"], r["model"], r.get("travel")) == (obj, strat, model, None):
+            return r["travel_to_5pct_median_m"]
+    return False
+
+
+def _fmt_reach(v) -> str:
+    return "not reached" if v is None else f"{v:.2f} m"
+
+
+def parse_configs(values) -> list[tuple[str, str]]:
+    """``strategy:model`` pairs (``--configs``)."""
+    out = []
+    for v in values:
+        strat, _, model = v.partition(":")
+        if strat not in STRATEGIES or model not in kinematic.MODELS:
+            raise ValueError(
+                f"--configs: {v!r} is not strategy:model with a strategy of {STRATEGIES} and "
+                f"a model of {kinematic.MODELS}"
+            )
+        out.append((strat, model))
     return out
 
 
@@ -244,9 +309,9 @@ def markdown(summary: dict) -> str:
     head = (
         "| object | strategy | model | "
         + " | ".join(f"H % at {t:g} m" for t in cps)
-        + f" | C % at {cps[-1]:g} m | U at {cps[-1]:g} m | travel to H <= 5 % |"
+        + f" | C % at {cps[-1]:g} m | U at {cps[-1]:g} m | travel to H <= 5 % | runs not ok |"
     )
-    lines = [head, "|" + "---|" * (6 + len(cps))]
+    lines = [head, "|" + "---|" * (7 + len(cps))]
     for obj in st["objects"]:
         for strat in st["strategies"]:
             for model in st["models"]:
@@ -260,7 +325,8 @@ def markdown(summary: dict) -> str:
                     + " | ".join(hs)
                     + f" | {cell(last['chamfer_pct'], '{:.2f}')} | "
                     f"{cell(last['uncertainty'], '{:.2f}')} | "
-                    f"{'not reached' if reach is None else f'{reach:g} m'} |"
+                    f"{'not reached' if reach is None else f'{reach:.2f} m'} | "
+                    f"{', '.join(by[obj, strat, model, None].get('not_ok', [])) or '-'} |"
                 )
     return "\n".join(lines)
 
@@ -288,6 +354,20 @@ def main(argv=None) -> int:
     ap.add_argument("--objects", nargs="+", default=None, choices=OBJECTS)
     ap.add_argument("--strategies", nargs="+", default=None, choices=STRATEGIES)
     ap.add_argument("--models", nargs="+", default=None, choices=kinematic.MODELS)
+    ap.add_argument(
+        "--configs",
+        nargs="+",
+        default=None,
+        metavar="STRATEGY:MODEL",
+        help="run these pairs instead of every strategy x model (e.g. global:prior)",
+    )
+    ap.add_argument(
+        "--shard",
+        default=None,
+        metavar="I/K",
+        help="run every K-th of the runs to do from the I-th (0-based) into its own run log "
+        "(<tag>_runs.IofK.jsonl); a summary reads every run log of the tag",
+    )
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--budget", type=float, default=None)
     ap.add_argument(
@@ -326,17 +406,45 @@ def main(argv=None) -> int:
         return 0
     quick = args.quick
     objects = args.objects or (("box", "003_cracker_box", "011_banana") if quick else OBJECTS)
-    strategies = args.strategies or STRATEGIES
-    models = args.models or kinematic.MODELS
+    if args.configs is not None:
+        if args.strategies or args.models:
+            ap.error("--configs replaces --strategies and --models: give one or the other")
+        try:
+            configs = parse_configs(args.configs)
+        except ValueError as e:
+            ap.error(str(e))
+    else:
+        configs = [
+            (s, m)
+            for m in (args.models or kinematic.MODELS)
+            for s in (args.strategies or STRATEGIES)
+        ]
+    strategies = tuple(dict.fromkeys(s for s, _ in configs))
+    models = tuple(dict.fromkeys(m for _, m in configs))
+    shard = None
+    if args.shard is not None:
+        try:
+            i, k = (int(v) for v in args.shard.split("/"))
+            if not 0 <= i < k:
+                raise ValueError
+        except ValueError:
+            ap.error(f"--shard: {args.shard!r} is not I/K with 0 <= I < K")
+        shard = (i, k)
     seeds = args.seeds or (2 if quick else 5)
     budget = args.budget or (2.0 if quick else 8.0)
     settings = dict(mesh_resolution=args.mesh_resolution, hausdorff_samples=args.hausdorff_samples)
     results_dir.mkdir(parents=True, exist_ok=True)
-    jsonl = results_dir / f"{args.tag}_runs.jsonl"
+    jsonl = results_dir / (
+        f"{args.tag}_runs.jsonl"
+        if shard is None
+        else f"{args.tag}_runs.{shard[0]}of{shard[1]}.jsonl"
+    )
+    logs = sorted(results_dir.glob(f"{args.tag}_runs*.jsonl"))
     done: dict[tuple, dict] = {}
-    if (args.resume or args.summarise_only) and jsonl.exists():
+    if args.resume or args.summarise_only:
         try:
-            done = read_runs(jsonl)
+            for log in logs:
+                done.update(read_runs(log))
         except FileFormatError as e:
             ap.error(f"--resume: {e}")
     elif jsonl.exists():
@@ -345,15 +453,15 @@ def main(argv=None) -> int:
     todo = [
         (o, s, m, k)
         for o in objects
-        for m in models
-        for s in strategies
+        for s, m in configs
         for k in range(seeds)
         if (o, s, m, k) not in done
     ]
+    if shard is not None:
+        todo = todo[shard[0] :: shard[1]]
     print(
-        f"shapes benchmark: {len(objects)} objects x {len(strategies)} strategies x "
-        f"{len(models)} models x {seeds} seeds, budget {budget} m; {len(todo)} runs to do, "
-        f"{len(done)} done",
+        f"shapes benchmark: {len(objects)} objects x {len(configs)} strategy/model pairs x "
+        f"{seeds} seeds, budget {budget} m; {len(todo)} runs to do, {len(done)} done",
         flush=True,
     )
     t_start = time.perf_counter()
@@ -371,7 +479,14 @@ def main(argv=None) -> int:
             f"({r['seconds']:.0f} s, {time.perf_counter() - t_start:.0f} s total)",
             flush=True,
         )
-    runs = [r for r in done.values() if r["object"] in objects and r["model"] in models]
+    if shard is not None:
+        print(f"shard {args.shard} done: {jsonl}; summarise every shard with --summarise-only")
+        return 0
+    runs = [
+        r
+        for r in done.values()
+        if r["object"] in objects and (r["strategy"], r["model"]) in configs and r["seed"] < seeds
+    ]
     rows = summarise(runs, budget, cps)
     rec_model, rec_strategy = kinematic.RECOMMENDED_MODEL, kinematic.RECOMMENDED_STRATEGY
     checks = targets(rows, rec_model, rec_strategy, budget) if rec_model in models else []
@@ -382,6 +497,7 @@ def main(argv=None) -> int:
             "objects": list(objects),
             "strategies": list(strategies),
             "models": list(models),
+            "configs": [f"{s}:{m}" for s, m in configs],
             "seeds": seeds,
             "budget_m": budget,
             "checkpoints_m": list(cps),
@@ -395,6 +511,9 @@ def main(argv=None) -> int:
             "platform": platform.platform(),
             "cpus": os.cpu_count(),
             "loadavg": os.getloadavg(),
+            # the 1-minute load average at the end of each run (runs logged before it was
+            # recorded have none)
+            "loadavg_runs": _load_range(runs),
             "python": sys.version.split()[0],
             "jax": jax.__version__,
         },

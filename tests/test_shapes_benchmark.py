@@ -1,0 +1,114 @@
+"""``benchmarks/shapes.py``'s bookkeeping on a synthetic run log (no exploration): medians and
+ranges over seeds, stalled runs named in the table, the probing baselines compared under the
+paper's model when they were run only with it, run logs of several shards summarised as one,
+and bad ``--configs`` / ``--shard`` refused."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxgpis.sim import kinematic as K
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "shapes.py"
+CPS = (1.0, 2.0, 4.0)
+DIAG = 0.75
+REC = f"{K.RECOMMENDED_STRATEGY}:{K.RECOMMENDED_MODEL}"
+
+
+def _run(strategy, model, seed, h, u, status="ok", reach=None):
+    """A run record with Hausdorff ``h[i]`` (m) and U ``u[i]`` at the checkpoints."""
+    at = {
+        str(t): {"hausdorff": h[i], "chamfer": h[i] / 10, "uncertainty": u[i]}
+        for i, t in enumerate(CPS)
+    }
+    return {
+        "kind": "run",
+        "object": "box",
+        "strategy": strategy,
+        "model": model,
+        "seed": seed,
+        "status": status,
+        "diagonal_m": DIAG,
+        "at": at,
+        "travel_to_5pct_m": reach,
+        "final_travel_m": 4.0,
+        "n_points": 100,
+        "seconds": 1.0,
+    }
+
+
+def _call(*args):
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=120
+    )
+
+
+@pytest.fixture(scope="module")
+def summary(tmp_path_factory):
+    d = tmp_path_factory.mktemp("results")
+    s, m = REC.split(":")
+    mine = [
+        _run(s, m, 0, [0.20, 0.05, 0.030], [1.0, 0.5, 0.30], reach=4.0),
+        _run(s, m, 1, [0.22, 0.06, 0.035], [1.1, 0.6, 0.32], reach=4.0),
+        _run(s, m, 2, [0.30, 0.30, 0.300], [2.0, 2.0, 2.00], status="stalled"),
+    ]
+    probes = [
+        _run("random_probe", "paper", k, [0.15, 0.14, 0.13], [2.0, 1.8, 1.5]) for k in range(3)
+    ] + [_run("active_probe", "paper", k, [0.18, 0.17, 0.16], [1.9, 1.2, 0.8]) for k in range(3)]
+    # two shards' logs, each with some of the runs (and a checkpoint record, skipped)
+    for i, recs in enumerate((mine[:2] + probes[:3], mine[2:] + probes[3:])):
+        lines = [json.dumps({"kind": "checkpoint", "object": "box"})] + [
+            json.dumps(r) for r in recs
+        ]
+        (d / f"shapes_runs.{i}of2.jsonl").write_text("\n".join(lines) + "\n")
+    p = _call(
+        "--objects", "box", "--configs", REC, "random_probe:paper", "active_probe:paper",
+        "--seeds", "3", "--budget", "4", "--checkpoints", *map(str, CPS),
+        "--results", str(d), "--summarise-only",
+    )  # fmt: skip
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr
+    return json.loads((d / "shapes.json").read_text()), (d / "shapes.md").read_text()
+
+
+def test_medians_ranges_and_stalled_runs(summary):
+    data, table = summary
+    assert data["missing_runs"] == []
+    s, m = REC.split(":")
+    row = next(
+        r for r in data["rows"] if (r["strategy"], r["model"], r.get("travel")) == (s, m, 4.0)
+    )
+    h = np.array([0.030, 0.035, 0.300])
+    assert row["seeds"] == 3
+    assert row["hausdorff_m"]["median"] == pytest.approx(np.median(h))
+    assert row["hausdorff_pct"]["max"] == pytest.approx(100 * 0.3 / DIAG)
+    reach = next(r for r in data["rows"] if (r["strategy"], r.get("travel")) == (s, None))
+    assert reach["not_ok"] == ["seed 2: stalled"] and reach["travel_to_5pct_median_m"] == 4.0
+    assert "seed 2: stalled" in table
+
+
+def test_targets_compare_with_the_probing_baselines(summary):
+    data, _ = summary
+    t = {c["target"].split(" (")[0]: c["pass"] for c in data["targets"]}
+    # 4 m: median H 0.035 m = 4.7 % <= 8 %; C 0.47 % <= 1.5 %
+    assert t["box: Hausdorff <= 8 % at 4 m"] and t["box: Chamfer <= 1.5 % at 4 m"]
+    # 1 m: 0.22 m against random probing's 0.15 m: MISS; U 1.1 < 2.0: PASS
+    assert not t["box: Hausdorff below random_probe at 1 m"]
+    assert t["box: U below random_probe at 1 m"]
+    # 4 m: U 0.32 against active probing's 0.8
+    assert t["box: U below active_probe at 4 m"] and t["box: Hausdorff below active_probe at 4 m"]
+    # reached at 4 m; the probes never reach 5 %
+    assert t["box: Hausdorff <= 5 % with less travel than random_probe"]
+
+
+def test_bad_configs_and_shards_are_refused(tmp_path):
+    p = _call("--configs", "greedy:nope", "--results", str(tmp_path), "--summarise-only")
+    assert p.returncode == 2 and "--configs" in p.stderr
+    p = _call("--shard", "2/2", "--results", str(tmp_path), "--summarise-only")
+    assert p.returncode == 2 and "--shard" in p.stderr
