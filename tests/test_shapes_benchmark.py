@@ -5,11 +5,12 @@ and bad ``--configs`` / ``--shard`` refused."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
-import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -17,6 +18,24 @@ from jaxgpis.sim import kinematic as K
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "shapes.py"
+
+
+def _load_script():
+    """The benchmark as a module, in this process: it turns float64 on when imported (for its
+    runs); the test only summarises, so the setting is put back at once."""
+    x64 = jax.config.jax_enable_x64
+    spec = importlib.util.spec_from_file_location("shapes_benchmark", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(SCRIPT.parent))
+    try:
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path.remove(str(SCRIPT.parent))
+        jax.config.update("jax_enable_x64", x64)
+    return mod
+
+
+bench = _load_script()
 CPS = (1.0, 2.0, 4.0)
 DIAG = 0.75
 REC = f"{K.RECOMMENDED_STRATEGY}:{K.RECOMMENDED_MODEL}"
@@ -44,10 +63,11 @@ def _run(strategy, model, seed, h, u, status="ok", reach=None):
     }
 
 
-def _call(*args):
-    return subprocess.run(
-        [sys.executable, str(SCRIPT), *args], capture_output=True, text=True, timeout=120
-    )
+def _call(*args) -> int:
+    try:
+        return bench.main(list(args))
+    except SystemExit as e:  # argparse's usage errors
+        return e.code
 
 
 @pytest.fixture(scope="module")
@@ -68,12 +88,12 @@ def summary(tmp_path_factory):
             json.dumps(r) for r in recs
         ]
         (d / f"shapes_runs.{i}of2.jsonl").write_text("\n".join(lines) + "\n")
-    p = _call(
+    rc = _call(
         "--objects", "box", "--configs", REC, "random_probe:paper", "active_probe:paper",
         "--seeds", "3", "--budget", "4", "--checkpoints", *map(str, CPS),
         "--results", str(d), "--summarise-only",
     )  # fmt: skip
-    assert p.returncode == 0, p.stdout[-2000:] + p.stderr
+    assert rc == 0
     return json.loads((d / "shapes.json").read_text()), (d / "shapes.md").read_text()
 
 
@@ -107,8 +127,8 @@ def test_targets_compare_with_the_probing_baselines(summary):
     assert t["box: Hausdorff <= 5 % with less travel than random_probe"]
 
 
-def test_bad_configs_and_shards_are_refused(tmp_path):
-    p = _call("--configs", "greedy:nope", "--results", str(tmp_path), "--summarise-only")
-    assert p.returncode == 2 and "--configs" in p.stderr
-    p = _call("--shard", "2/2", "--results", str(tmp_path), "--summarise-only")
-    assert p.returncode == 2 and "--shard" in p.stderr
+def test_bad_configs_and_shards_are_refused(tmp_path, capsys):
+    assert _call("--configs", "greedy:nope", "--results", str(tmp_path), "--summarise-only") == 2
+    assert "--configs" in capsys.readouterr().err
+    assert _call("--shard", "2/2", "--results", str(tmp_path), "--summarise-only") == 2
+    assert "--shard" in capsys.readouterr().err
