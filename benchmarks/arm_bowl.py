@@ -4,8 +4,9 @@ eq. 32 (c = 100), in the C MuJoCo loop.
 
 1. Exploration: greedy on the variance (eq. 9 + 32) for ``--explore`` seconds after the approach;
    contact fraction after the first touch, travel, lowest tip height.
-2. Normal finding in two steps (sec. VII-B.2): n_d1 = (0, -1, 0.1), after a(x) > 0.95 n_d2 =
-   (0, 1, 0.1) (``normal_steps.find_normals``); for each step the travel against the shortest
+2. Normal finding in two steps (sec. VII-B.2): n_d1 = (0, -1, 0.1), after a(x) has converged
+   (a(x) > 0.95, or a local maximum above 0.9: no gain over 4 s) n_d2 = (0, 1, 0.1)
+   (``normal_steps.find_normals``; each step records which criterion ended it); for each step the travel against the shortest
    path on the true surface between the same points (``surface_geodesic``; the paper: "the
    required travel length was approximately the shortest path (obtained with a tape measure)"),
    also restricted to the heights the potential allows.
@@ -105,6 +106,7 @@ def main() -> None:
             dict(
                 n_desired=s.n_desired.tolist(),
                 found=bool(s.found),
+                criterion=s.criterion,
                 t=s.t,
                 a=s.a,
                 true_cos=s.true_cos,

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from jaxgpis.shapes import Box, Sphere
-from jaxgpis.sim.physics.normal_steps import find_normals, surface_geodesic
+from jaxgpis.sim.physics.normal_steps import converged, find_normals, surface_geodesic
 
 
 def test_surface_geodesic_against_closed_forms():
@@ -29,6 +29,28 @@ def test_surface_geodesic_against_closed_forms():
     np.testing.assert_allclose(g, 0.2, rtol=0.05)  # measured +3 % (the edge)
     # no samples left above z_min: the straight chord through the sphere is not a surface path
     assert surface_geodesic(s, a, b, n_samples=5000, z_min=0.2) == np.inf
+
+
+def test_a_step_ends_at_the_threshold_or_when_it_has_converged():
+    t = np.arange(0.0, 10.0, 0.4)
+    kw = dict(threshold=0.95, plateau_window=4.0, plateau_tol=0.005, plateau_min=0.9)
+    rising = np.minimum(0.5 + 0.05 * t, 0.96)  # reaches 0.96 at t = 9.2
+    assert converged(t[:5], rising[:5], **kw) == ""
+    assert converged(t, rising, **kw) == "threshold"
+    # the bowl's second step (measured): a climbs to 0.93, then stays (or sags) for 4 s
+    plateau = np.minimum(0.6 + 0.1 * t, 0.93)
+    k = int(np.argmax(plateau >= 0.93))  # first at the cap
+    assert converged(t[: k + 5], plateau[: k + 5], **kw) == ""  # not 4 s at the cap yet
+    assert converged(t[: k + 12], plateau[: k + 12], **kw) == "plateau"
+    assert converged(t, np.maximum(plateau - 0.01 * np.maximum(t - t[k], 0), 0), **kw)
+    # a low plateau (stuck far from the desired normal) is not convergence
+    assert converged(t, np.full_like(t, 0.5), **kw) == ""
+    # a slow but steady climb is not a plateau
+    slow = 0.9 + 0.004 * t
+    assert converged(t, slow, **kw) == ""
+    # the threshold only
+    assert converged(t, plateau, **{**kw, "plateau_window": np.inf}) == ""
+    assert converged([], [], **kw) == ""
 
 
 def test_bad_arguments(scene, cfg):

@@ -6,8 +6,9 @@ The paper's PR2 looks for ``n_d1 = (0, -1, 0.1)`` on the salad bowl, and after c
 with a tape measure)". :func:`find_normals` runs the MJX loop in segments
 (:func:`~jaxgpis.sim.physics.segments.run_segments`, or the C MuJoCo loop) and after each
 segment evaluates ``a(x) = <n_d, n_F(x)>`` under the current GPIS at the point the strategy works at
-(``slow.query``, the estimated surface point below the tip); when it exceeds ``threshold`` the step
-is done and the next desired normal takes over (``n_desired`` is a leaf of the config: the same
+(``slow.query``, the estimated surface point below the tip); when it exceeds ``threshold``, or
+has converged below it (:func:`converged`: a local maximum of a(x), e.g. where the GP cannot
+resolve the bowl's 6 mm lip), the step is done and the next desired normal takes over (``n_desired`` is a leaf of the config: the same
 compiled program). :func:`surface_geodesic` measures the shortest path on the true surface
 between two points (a k-nearest-neighbour graph of dense surface samples whose edges stay on the
 surface, Dijkstra), the tape measure of the comparison.
@@ -31,7 +32,7 @@ from jaxgpis.sim.physics.segments import SegmentState, run_segments
 if TYPE_CHECKING:  # pragma: no cover
     from jaxgpis.sim.physics.scene import Scene
 
-__all__ = ["NormalStep", "NormalSteps", "find_normals", "surface_geodesic"]
+__all__ = ["NormalStep", "NormalSteps", "converged", "find_normals", "surface_geodesic"]
 
 
 class NormalStep(NamedTuple):
@@ -39,7 +40,7 @@ class NormalStep(NamedTuple):
 
     Attributes:
         n_desired: (3,) unit desired normal.
-        found: a(x) exceeded the threshold within the run.
+        found: the step converged within the run (``criterion`` says how).
         t: time of the check at which it did [s] (NaN if not found).
         travel: tip travel during this step [m] (from the previous step's end, or from the
             first contact for the first step).
@@ -47,6 +48,9 @@ class NormalStep(NamedTuple):
             (the first contact point for the first step) and where it ended.
         a: a(point) under the GPIS at that check (eq. 30).
         true_cos: <n_d, true outward normal of the shape at the point's surface projection>.
+        criterion: what ended the step: ``"threshold"`` (a(x) > ``threshold``), ``"plateau"``
+            (converged: a(x) above ``plateau_min`` and no higher than ``plateau_tol`` over its
+            best before for ``plateau_window`` seconds) or ``""`` (not found).
     """
 
     n_desired: np.ndarray
@@ -57,6 +61,35 @@ class NormalStep(NamedTuple):
     point: np.ndarray
     a: float
     true_cos: float
+    criterion: str = ""
+
+
+def converged(
+    t: np.ndarray,
+    a: np.ndarray,
+    threshold: float,
+    plateau_window: float,
+    plateau_tol: float,
+    plateau_min: float,
+) -> str:
+    """Whether the checks ``(t, a)`` of one step (times [s] and a(x), oldest first) have
+    converged: ``"threshold"`` when the last a exceeds ``threshold``; ``"plateau"`` when the
+    step has run for ``plateau_window`` seconds, its best a is above ``plateau_min``, and the
+    best a within the last ``plateau_window`` seconds is at most ``plateau_tol`` above the best
+    before them (gradient ascent on a(x) has reached a local maximum below the threshold: e.g. a
+    thin lip that the GP cannot resolve caps a); ``""`` otherwise."""
+    t, a = np.asarray(t, np.float64), np.asarray(a, np.float64)
+    if len(a) == 0:
+        return ""
+    if a[-1] > threshold:
+        return "threshold"
+    recent = t > t[-1] - plateau_window
+    if recent.all() or not np.isfinite(plateau_window):
+        return ""
+    best_before, best_recent = a[~recent].max(), a[recent].max()
+    if max(best_before, best_recent) > plateau_min and best_recent <= best_before + plateau_tol:
+        return "plateau"
+    return ""
 
 
 class NormalSteps(NamedTuple):
@@ -82,6 +115,9 @@ def find_normals(
     normals: Any = ((0.0, -1.0, 0.1), (0.0, 1.0, 0.1)),
     *,
     threshold: float = 0.95,
+    plateau_window: float = 4.0,
+    plateau_tol: float = 0.005,
+    plateau_min: float = 0.9,
     segment_ticks: int = 2,
     loop: str = "mjx",
 ) -> NormalSteps:
@@ -95,6 +131,10 @@ def find_normals(
         key: the run's key.
         normals: (k, 3) desired normals, in order (default: the paper's n_d1, n_d2).
         threshold: a step is done when a(x) > threshold at a check (the paper: a -> 1).
+        plateau_window, plateau_tol, plateau_min: ... or when it has converged below the
+            threshold (:func:`converged`: a(x) > ``plateau_min`` and not increased by more than
+            ``plateau_tol`` over ``plateau_window`` seconds); ``plateau_window=inf``: the
+            threshold only. Each step records which criterion ended it.
         segment_ticks: 5 Hz ticks between checks.
         loop: ``"mjx"`` (:func:`~jaxgpis.sim.physics.segments.run_segments`) or ``"c"``
             (:func:`~jaxgpis.sim.physics.c_loop.rollout_c` with ``between``).
@@ -130,7 +170,16 @@ def find_normals(
         k = cur["k"]
         a = float(_acq(slow.gp, x, jnp.asarray(nds[k], x.dtype)))
         hist.append((float(st.time), travel, k, a, *np.asarray(x, np.float64)))
-        if a <= threshold:
+        mine = [h for h in hist if h[2] == k]
+        why = converged(
+            [h[0] for h in mine],
+            [h[3] for h in mine],
+            threshold,
+            plateau_window,
+            plateau_tol,
+            plateau_min,
+        )
+        if not why:
             return None
         steps.append(
             dict(
@@ -139,6 +188,7 @@ def find_normals(
                 start=cur["start"],
                 point=np.asarray(x),
                 a=a,
+                criterion=why,
             )
         )
         cur.update(k=k + 1, travel0=travel, start=np.asarray(x))
@@ -162,7 +212,15 @@ def find_normals(
             n_true = np.asarray(shape.normal(jnp.asarray(p)), np.float64)
             out.append(
                 NormalStep(
-                    n_d, True, s["t"], s["travel"], s["start"], p, s["a"], float(n_true @ n_d)
+                    n_d,
+                    True,
+                    s["t"],
+                    s["travel"],
+                    s["start"],
+                    p,
+                    s["a"],
+                    float(n_true @ n_d),
+                    s["criterion"],
                 )
             )
         else:
