@@ -6,10 +6,11 @@ eq. 32 (c = 100), in the C MuJoCo loop.
    contact fraction after the first touch, travel, lowest tip height.
 2. Normal finding in two steps (sec. VII-B.2): n_d1 = (0, -1, 0.1), after a(x) has converged
    (a(x) > 0.95, or a local maximum above 0.9: no gain over 4 s) n_d2 = (0, 1, 0.1)
-   (``normal_steps.find_normals``; each step records which criterion ended it); for each step the travel against the shortest
-   path on the true surface between the same points (``surface_geodesic``; the paper: "the
-   required travel length was approximately the shortest path (obtained with a tape measure)"),
-   also restricted to the heights the potential allows.
+   (``normal_steps.find_normals``; each step records which criterion ended it); for each step
+   the travel against the shortest path on the true surface between the same points
+   (``surface_geodesic``; the paper: "the required travel length was approximately the
+   shortest path (obtained with a tape measure)"), also restricted to the heights the
+   potential allows.
 
 What differs from the paper's setup (documented in ``arm_config``): the controller's tasks use the
 sensed contact normal (the GPIS normal with l = 0.2 m cannot resolve the 6 mm lip: 47 % contact

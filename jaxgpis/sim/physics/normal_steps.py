@@ -8,10 +8,11 @@ with a tape measure)". :func:`find_normals` runs the MJX loop in segments
 segment evaluates ``a(x) = <n_d, n_F(x)>`` under the current GPIS at the point the strategy works at
 (``slow.query``, the estimated surface point below the tip); when it exceeds ``threshold``, or
 has converged below it (:func:`converged`: a local maximum of a(x), e.g. where the GP cannot
-resolve the bowl's 6 mm lip), the step is done and the next desired normal takes over (``n_desired`` is a leaf of the config: the same
-compiled program). :func:`surface_geodesic` measures the shortest path on the true surface
-between two points (a k-nearest-neighbour graph of dense surface samples whose edges stay on the
-surface, Dijkstra), the tape measure of the comparison.
+resolve the bowl's 6 mm lip), the step is done and the next desired normal takes over
+(``n_desired`` is a leaf of the config: the same compiled program). :func:`surface_geodesic`
+measures the shortest path on the true surface between two points (a k-nearest-neighbour
+graph of dense surface samples whose edges stay on the surface, Dijkstra), the tape measure of
+the comparison.
 """
 
 from __future__ import annotations
