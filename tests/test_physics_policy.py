@@ -37,6 +37,51 @@ def test_path_plan_arrays():
     assert not bool(planning.inactive_plan(4, np.float32).active)
 
 
+def test_planning_bounds_stop_above_the_table():
+    """No path under the object where the table is: the policies' workspace starts 1 cm above
+    the table top in a scene with a table (the object's lowest point), and keeps its margin
+    below without one."""
+    from types import SimpleNamespace
+
+    from jaxgpis.shapes import Box
+
+    box = Box()  # 0.5 x 0.5 x 0.25, bottom at z = -0.125
+    on_table = planning.planning_bounds(SimpleNamespace(shape=box, table_geom=3), 0.05)
+    np.testing.assert_allclose(on_table[0], [-0.3, -0.3, -0.115])
+    np.testing.assert_allclose(on_table[1], [0.3, 0.3, 0.175])
+    free = planning.planning_bounds(SimpleNamespace(shape=box, table_geom=-1), 0.05)
+    np.testing.assert_allclose(free[0], [-0.3, -0.3, -0.175])
+
+
+def test_a_path_travelled_well_past_its_length_is_planned_again():
+    """A waypoint the probe cannot reach makes it slide to and fro under one path for ever
+    (measured on the box: one plan for 2 m): after 1.5x the path's length + 5 cm the policy is
+    asked again."""
+    from types import SimpleNamespace
+
+    path = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0]])  # 0.2 m long
+    asked = []
+
+    class Always:
+        name = "always"
+
+        def init(self, seed):
+            return None
+
+        def plan(self, pstate, obs):
+            asked.append(obs.travel)
+            return Plan.path(path), None
+
+    driver = planning.PlanDriver(Always(), np.array([[-1.0] * 3, [1.0] * 3]), 8, np.float64)
+    gp = SimpleNamespace(n=5, y=np.zeros(5))
+    slow = SimpleNamespace(contacted=True, gp=gp, wp_index=0, query=np.zeros(3))
+    for travel in np.arange(0.0, 0.75, 0.05):  # moving (not stalled), never past waypoint 0
+        driver.update(slow, travel)
+    # asked at 0, then each time 1.5 * 0.2 + 0.05 = 0.35 m more had been travelled
+    np.testing.assert_allclose(asked, [0.0, 0.4], atol=1e-9)
+    assert driver.n_overrun == 1 and driver.path_length == pytest.approx(0.2)
+
+
 def test_global_strategy_runs_in_mjx_and_lowers_u(scene, global_run):
     c, res = global_run
     assert res.status_name() == "ok"

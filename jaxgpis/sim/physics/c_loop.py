@@ -28,7 +28,13 @@ from jaxgpis.control import limit_force_init
 from jaxgpis.sim.physics import core
 from jaxgpis.sim.physics.config import IK_EVERY, SLOW_EVERY, RolloutConfig
 from jaxgpis.sim.physics.host_pd import HostPD
-from jaxgpis.sim.physics.planning import PlanDriver, SegmentState, inactive_plan, policy_between
+from jaxgpis.sim.physics.planning import (
+    PlanDriver,
+    SegmentState,
+    inactive_plan,
+    planning_bounds,
+    policy_between,
+)
 from jaxgpis.sim.physics.result import (
     DIVERGED,
     DIVERGED_FORCE,
@@ -154,7 +160,7 @@ def rollout_c(
     f_bound = float(config.force_bound) * float(config.controller.f_max)
     plan = None
     if policy is not None:
-        driver = PlanDriver(policy, scene.shape.bounds(bounds_margin), max_waypoints, dtype)
+        driver = PlanDriver(policy, planning_bounds(scene, bounds_margin), max_waypoints, dtype)
         between = policy_between(driver)
     if between is not None:
         plan = inactive_plan(max_waypoints, dtype)

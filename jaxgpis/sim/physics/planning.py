@@ -31,8 +31,21 @@ __all__ = [
     "SegmentState",
     "inactive_plan",
     "path_plan",
+    "planning_bounds",
     "policy_between",
 ]
+
+
+def planning_bounds(scene: Any, margin: float) -> np.ndarray:
+    """(2, 3) workspace box of a scene's policies: the object's bounds plus ``margin``, cut 1 cm
+    above the table top where the scene has a table. The planning meshes then stop there, so no
+    path runs under the object, where the table is (measured on the box: the global strategy's
+    first path went round the bottom face; the probe never reached its waypoints and U did not
+    fall in 2 m)."""
+    b = np.array(scene.shape.bounds(margin), np.float64)
+    if int(getattr(scene, "table_geom", -1)) >= 0:
+        b[0, 2] = max(b[0, 2], float(scene.shape.bounds(0.0)[0][2]) + 0.01)
+    return b
 
 
 def inactive_plan(max_waypoints: int, dtype: Any) -> PathPlan:
@@ -97,6 +110,8 @@ class PlanDriver:
         self.travel_last = 0.0
         self.count = 0
         self.n_plans = 0
+        self.n_overrun = 0  # paths given up after 1.5x their length
+        self.path_length = 0.0
         self.kinds: list[str] = []
 
     def update(self, slow: Any, travel: float) -> PathPlan | None:
@@ -120,6 +135,11 @@ class PlanDriver:
                 due = True
             if plan.kind == PlanKind.PATH and int(slow.wp_index) >= self.count:
                 due = True
+            if plan.kind == PlanKind.PATH and under > 1.5 * self.path_length + 0.05:
+                # travelled well past its length without reaching its end: a waypoint it
+                # cannot get to (the probe slides to and fro); the policy is asked again
+                due = True
+                self.n_overrun += 1
         if not due:
             return None
         obs = Observation(
@@ -147,6 +167,14 @@ class PlanDriver:
             else inactive_plan(self.K, self.dtype)
         )
         self.count = int(pp.count)
+        w = (
+            np.asarray(plan.waypoints, np.float64).reshape(-1, 3)
+            if plan.waypoints is not None
+            else np.zeros((0, 3))
+        )
+        self.path_length = (
+            float(np.linalg.norm(np.diff(w, axis=0), axis=1).sum()) if len(w) > 1 else 0.0
+        )
         return pp
 
 

@@ -31,6 +31,7 @@ from jaxgpis.sim.physics.planning import (
     PlanDriver,
     SegmentState,
     inactive_plan,
+    planning_bounds,
     policy_between,
 )
 from jaxgpis.sim.physics.result import RolloutResult
@@ -132,7 +133,7 @@ def policy_rollout(
     """``rollout(..., policy=policy)``: the policy re-plans between segments
     (:class:`~jaxgpis.sim.physics.planning.PlanDriver`). Returns (result, driver)."""
     dtype = jnp.result_type(float)
-    driver = PlanDriver(policy, scene.shape.bounds(bounds_margin), max_waypoints, dtype)
+    driver = PlanDriver(policy, planning_bounds(scene, bounds_margin), max_waypoints, dtype)
     between = policy_between(driver)
 
     res = run_segments(
