@@ -66,7 +66,8 @@ def main(argv: list[str]) -> int:
             # two workers, one test file each at a time (module fixtures compile once): the
             # suite took 12.9-13.6 min on the quiet 2-core development machine (2026-12-17),
             # about 25 min of CPU, most of it XLA compiles
-            run(PY, "-m", "pytest", "-q", "-n", "2", "--dist", "loadfile", *rest)
+            # (--durations: the slowest tests are named in every run's output, CI's too)
+            run(PY, "-m", "pytest", "-q", "-n", "2", "--dist", "loadfile", "--durations=25", *rest)
         elif task == "test-slow":
             # XLA's default compiler pipeline, as users get it (the default suite compiles
             # with the cheap one: tests/conftest.py _cheap_compiles)

@@ -613,6 +613,117 @@ def peers(res: dict) -> str:
     return table(head, rows) + "\n\n" + settings_line(data, "peers.json", what)
 
 
+def arm_bowl(res: dict) -> str:
+    """The paper's robot experiment right way up (``benchmarks/arm_bowl.py``): exploration of
+    the upright bowl by the arm, then the two normal-finding steps against the shortest path on
+    the true surface."""
+    data = res["arm_bowl.json"]
+    cfg, r = data["config"], data["results"]
+    ex, nf = r["exploration"], r["normal_finding"]
+    head = ["phase", "status", "contact after first touch", "travel", "result"]
+    rows = [
+        [
+            f"exploration, {cfg['explore_s']:g} s",
+            ex["status"],
+            f"{100 * ex['contact_fraction_after_first_touch']:.1f} %",
+            f"{ex['travel']:.2f} m",
+            f"{ex['contacts']} contacts, lowest tip {ex['tip_z_min']:.3f} m (z limit "
+            f"{cfg['z_limit']:.3f} m), first impact {ex['impact_force']:.1f} N",
+        ]
+    ]
+    for k, st in enumerate(nf["steps"]):
+        nd = ", ".join(f"{v:.2f}" for v in st["n_desired"])
+        if st["found"]:
+            res_ = (
+                f"found at {st['t']:.1f} s ({st.get('criterion') or 'threshold'}), a = "
+                f"{st['a']:.3f}, true cos {st['true_cos']:.3f}; geodesic "
+                f"{st['geodesic']:.3f} m: **{st['travel_over_geodesic']:.2f}x**"
+            )
+            travel = f"{st['travel']:.3f} m"
+        else:
+            res_, travel = "not found within the budget", "-"
+        rows.append(
+            [
+                f"normal step {k + 1}, n_d = ({nd})",
+                nf["status"],
+                f"{100 * nf['contact_fraction_after_first_touch']:.1f} %",
+                travel,
+                res_,
+            ]
+        )
+    what = (
+        f"{cfg['bowl']}; arm home {cfg['home']}, approach along {cfg['start_direction']}; "
+        f"{cfg['loop']}; normal-finding budget {cfg['normal_budget_s']:g} s"
+    )
+    return table(head, rows) + "\n\n" + settings_line(data, "arm_bowl.json", what)
+
+
+def physics_impacts(res: dict) -> str:
+    """First-contact impacts over 8 approach directions (``benchmarks/physics_impacts.py``),
+    with and without the slow-down near the predicted surface."""
+    data = res["physics_impacts.json"]
+    head = ["robot", "slow-down", "worst first impact / f_max", "within 2 f_max", "statuses"]
+    rows = []
+    for r in data["results"]["runs"]:
+        sts = r["status"]
+        counts = {s: sts.count(s) for s in dict.fromkeys(sts)}
+        rows.append(
+            [
+                r["robot"],
+                f"{r['v_contact']:g} m/s within {r['slow_distance']:g} m"
+                if r["slow_down"]
+                else "off",
+                f"{r['max_impact_over_f_max']:.2f}x (f_max {r['f_max']:g} N)",
+                "yes" if r["all_within_2_f_max"] else "no",
+                ", ".join(f"{n} {s}" for s, n in counts.items()),
+            ]
+        )
+    what = (
+        f"{data['config']['directions']} approach directions per robot, filtered force, "
+        f"float{'64' if data['config']['x64'] else '32'}"
+    )
+    return table(head, rows) + "\n\n" + settings_line(data, "physics_impacts.json", what)
+
+
+def physics_vs_ideal(res: dict) -> str:
+    """Exploration in the MJX physics loop next to the idealised simulator on the box
+    (``benchmarks/physics_vs_ideal.py``): median U and Hausdorff at the same travels."""
+    data = res["physics_vs_ideal.json"]
+    cfg, rows_in = data["config"], data["results"]["table"]
+    cps = cfg["checkpoints_m"]
+    head = ["world", "strategy"] + [f"U at {c:g} m" for c in cps]
+    head += [f"H at {c:g} m (cm)" for c in cps]
+    rows = []
+    for world in dict.fromkeys(r["world"] for r in rows_in):
+        for strat in dict.fromkeys(r["strategy"] for r in rows_in):
+            rs = {
+                r["travel_m"]: r for r in rows_in if (r["world"], r["strategy"]) == (world, strat)
+            }
+            if not rs:
+                continue
+
+            def cell(c, field, fmt, rs=rs):
+                if c not in rs or not rs[c]["runs"]:
+                    return "-"
+                few = rs[c]["runs"] < cfg["seeds"]  # the other runs ended before this travel
+                return num(rs[c][field], fmt) + (f" ({rs[c]['runs']} run)" if few else "")
+
+            rows.append(
+                [world, strat]
+                + [cell(c, "U_median", "{:.2f}") for c in cps]
+                + [cell(c, "hausdorff_cm", "{:.1f}") for c in cps]
+            )
+    statuses = sorted({f"{r['world'].split()[0]} {r['strategy']} seed {r['seed']}: {r['status']}"
+                       for r in data["results"]["runs"] if r["status"] != "ok"})  # fmt: skip
+    what = (
+        f"{cfg['shape']}, {cfg['model']}, {cfg['seeds']} seeds, {cfg['budget_m']:g} m; "
+        f"{cfg['physics']}; metric meshes at {cfg['resolution']} cells, "
+        f"{cfg['hausdorff_samples']} samples; median over seeds"
+        + (f"; not ok: {', '.join(statuses)}" if statuses else "")
+    )
+    return table(head, rows) + "\n\n" + settings_line(data, "physics_vs_ideal.json", what)
+
+
 #: the streaming results files, in the README's order
 STREAMING_FILES = ("streaming.json", "streaming_box.json", "streaming_1m.json")
 
@@ -633,6 +744,9 @@ SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "planning": (("planning.json",), planning),
     "mesh_sdf": (("mesh_sdf.json",), mesh_sdf),
     "peers": (("peers.json",), peers),
+    "arm_bowl": (("arm_bowl.json",), arm_bowl),
+    "physics_impacts": (("physics_impacts.json",), physics_impacts),
+    "physics_vs_ideal": (("physics_vs_ideal.json",), physics_vs_ideal),
 }
 
 
