@@ -23,7 +23,7 @@ from __future__ import annotations
 import functools
 import math
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -68,7 +68,13 @@ def project_to_surface(shape: Shape, q: jax.Array, iters: int = 4) -> jax.Array:
 
 
 def slide_step(
-    shape: Shape, state: GPISState, p: jax.Array, d: jax.Array, step, iters: int = 24
+    shape: Shape,
+    state: GPISState,
+    p: jax.Array,
+    d: jax.Array,
+    step,
+    iters: int = 24,
+    retry: Any = True,
 ) -> jax.Array:
     """One ideal sliding step: move ``step`` along the unit tangent ``d``, then along the GP's
     inward normal until contact (what the normal-velocity task of eq. 11 does), so the probe
@@ -79,7 +85,11 @@ def slide_step(
     A step that does not move the probe (less than half a step: ``d``, in the GP's tangent
     plane, points into or out of the true surface where the GP's normal is far off) is taken
     again along ``d`` projected into the tangent plane of the sensed contact normal (the true
-    normal at ``p``), so a wrong GP normal cannot pin the probe in place."""
+    normal at ``p``), so a wrong GP normal cannot pin the probe in place; ``retry`` (a bool, or
+    a traced one) turns this on. The explorer turns it on only for a plan after one that went
+    nowhere (:func:`greedy_slide`, :func:`path_slide`: ``retry``): a blocked step otherwise ends
+    its plan, which then re-plans (measured: retrying every blocked step kept the global
+    strategy sliding locally on the torus, median Hausdorff 8 % -> 35 % over 3 seeds)."""
 
     def one(d):
         q = p + step * d
@@ -100,7 +110,7 @@ def slide_step(
     n_p = n_p / jnp.maximum(jnp.linalg.norm(n_p), 1e-12)
     t = d - jnp.dot(d, n_p) * n_p
     t_norm = jnp.linalg.norm(t)
-    retry = (jnp.linalg.norm(first - p) < 0.5 * step) & (t_norm > 1e-6)
+    retry = jnp.asarray(retry) & (jnp.linalg.norm(first - p) < 0.5 * step) & (t_norm > 1e-6)
     return jax.lax.cond(retry, lambda: one(t / jnp.maximum(t_norm, 1e-12)), lambda: first)
 
 
@@ -265,10 +275,12 @@ def greedy_slide(
     normals: str = "none",
     magnitude: float = 5.0,
     free: tuple = (),
+    retry: Any = False,
 ) -> tuple[Slide, jax.Array, jax.Array]:
     """Greedy sliding (eq. 28) until ``travel >= until``, ``max_steps`` iterations, or
     :data:`BLOCKED_LIMIT` blocked steps in a row: one GP update and one step per sample
-    (plus the free-space rows ``free`` of :func:`observe_contact`).
+    (plus the free-space rows ``free`` of :func:`observe_contact`); ``retry``: a blocked step is
+    retaken in the sensed tangent plane (:func:`slide_step`).
 
     Returns:
         ``(slide, path, count)``: the carry, the ``(max_steps + 1, 3)`` contact samples of this
@@ -281,7 +293,7 @@ def greedy_slide(
     def body(c: _Loop):
         sl = c.slide
         d = greedy_reference(sl.state, sl.p, sl.prev, acquisition, alpha)
-        p_new = slide_step(shape, sl.state, sl.p, d, spacing)
+        p_new = slide_step(shape, sl.state, sl.p, d, spacing, retry=retry)
         return _advance(c, shape, p_new, d, spacing, normals, magnitude, free=free)
 
     dtype = slide.state.dtype
@@ -303,6 +315,7 @@ def path_slide(
     normals: str = "none",
     magnitude: float = 5.0,
     free: tuple = (),
+    retry: Any = False,
 ) -> tuple[Slide, jax.Array, jax.Array]:
     """Slide towards successive waypoints (projected into the GP tangent plane) until all
     ``n_waypoints`` are reached, ``travel >= until`` or ``max_steps`` iterations. A waypoint
@@ -320,7 +333,7 @@ def path_slide(
         w = waypoints[jnp.minimum(sl.waypoint, waypoints.shape[0] - 1)]
         d, dist = path_reference(sl.state, sl.p, w)
         reached = dist < spacing
-        p_new = jnp.where(reached, sl.p, slide_step(shape, sl.state, sl.p, d, spacing))
+        p_new = jnp.where(reached, sl.p, slide_step(shape, sl.state, sl.p, d, spacing, retry=retry))
         moved = jnp.linalg.norm(p_new - sl.p) >= 0.5 * spacing
         nxt = sl.waypoint + (reached | ~moved).astype(sl.waypoint.dtype)
         out = _advance(c, shape, p_new, d, spacing, normals, magnitude, waypoint=nxt, free=free)

@@ -201,6 +201,9 @@ class Run:
         self.touches: list[np.ndarray] = []
         self.next_refit = 0.0 if cfg.spec.prior else math.inf
         self.switched = False  # whether the model has switched to its GP (ModelSpec.params)
+        # the last plan went (almost) nowhere: blocked steps are retaken in the sensed tangent
+        # plane (ideal.slide_step) until a plan makes progress again
+        self.escape = False
         self.t0 = time.perf_counter()
 
     # -- data ---------------------------------------------------------------------------------
@@ -350,6 +353,7 @@ class Run:
             normals=cfg.normals,
             magnitude=cfg.normal_magnitude,
             free=cfg.free_rows,
+            retry=jnp.asarray(self.escape),
         )
         togo = until - float(slide.travel)
         if plan.kind == PlanKind.GREEDY:
@@ -513,6 +517,7 @@ def drive(run: Run, rec: Recorder, policy: Policy, p: np.ndarray) -> str:
                 if done or float(slide.travel) >= run.budget - 1e-9:
                     break
         last_kind = plan.kind
+        run.escape = plan.kind != PlanKind.TOUCH and travel - start < run.cfg.spacing
         stalled = travel <= start + 1e-6
         idle = idle + 1 if stalled else 0
         if idle >= _MAX_IDLE_PLANS:
