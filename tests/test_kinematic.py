@@ -142,6 +142,9 @@ def test_slide_step_is_not_pinned_by_a_wrong_gp_normal():
     moved = np.linalg.norm(q - np.asarray(p))
     assert 0.8 * step < moved < 1.2 * step, moved
     assert q[1] > 0.8 * step  # along the sensed tangent (+y), not along the true normal
+    # without the retry (what a plan gets unless the one before it went nowhere) it stays
+    pinned = np.asarray(K.slide_step(sphere, s, p, d, step, retry=False))
+    assert np.linalg.norm(pinned - np.asarray(p)) < 0.5 * step
 
 
 def test_normal_observations_in_the_simulator():
@@ -261,3 +264,19 @@ def test_explore_defaults_to_the_recommended_configuration(monkeypatch):
     rec_s, rec_m = K.RECOMMENDED_STRATEGY, K.RECOMMENDED_MODEL
     assert seen == [(rec_s, rec_m), ("greedy", "paper"), (rec_s, "paper"), (rec_s, "paper")]
     assert rec_m != "paper" and rec_s in K.STRATEGIES and rec_m in K.MODELS
+
+
+def test_a_plan_after_one_that_went_nowhere_retakes_pinned_steps(monkeypatch):
+    """The sensed-tangent retry of ideal.slide_step is on only for a plan that follows one
+    that went nowhere (a blocked step otherwise ends its plan, which then re-plans)."""
+    seen = []
+
+    def nowhere(slide, until, *args, **kw):
+        seen.append(bool(kw["retry"]))
+        return slide, jnp.zeros((kw["max_steps"] + 1, 3)), jnp.int32(0)
+
+    monkeypatch.setattr(K.ideal, "greedy_slide", nowhere)
+    monkeypatch.setattr(K.ideal, "path_slide", nowhere)
+    res = K.explore(shapes.Sphere(radius=0.15), "greedy", budget=0.5, key=0, **FAST)
+    assert res.status == "stalled"
+    assert len(seen) >= 2 and seen[0] is False and all(seen[1:])
