@@ -450,15 +450,10 @@ def main(argv=None) -> int:
     elif jsonl.exists():
         jsonl.unlink()
     cps = checkpoints_of(budget, args.checkpoints)
-    todo = [
-        (o, s, m, k)
-        for o in objects
-        for s, m in configs
-        for k in range(seeds)
-        if (o, s, m, k) not in done
-    ]
-    if shard is not None:
+    todo = [(o, s, m, k) for o in objects for s, m in configs for k in range(seeds)]
+    if shard is not None:  # a partition of the whole list: stable whatever is done already
         todo = todo[shard[0] :: shard[1]]
+    todo = [t for t in todo if t not in done]
     print(
         f"shapes benchmark: {len(objects)} objects x {len(configs)} strategy/model pairs x "
         f"{seeds} seeds, budget {budget} m; {len(todo)} runs to do, {len(done)} done",
