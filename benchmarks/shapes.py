@@ -16,7 +16,9 @@ Run::
 Every checkpoint of every run (``"kind": "checkpoint"``) and then each finished run
 (``"kind": "run"``) are appended, fsync'd, to ``benchmarks/results/shapes_runs.jsonl`` as they
 are taken, so a killed benchmark keeps everything it measured and ``--resume`` skips the
-finished runs (a run cut off mid-way runs again from its start: same seed, same numbers). The
+finished runs (a run cut off mid-way runs again from its start: same seed, same numbers);
+``--shard I/K`` runs every K-th run into ``shapes_runs.IofK.jsonl`` (one process per core), and
+every ``shapes_runs*.jsonl`` of the tag is read back by ``--resume`` and ``--summarise-only``. The
 summary goes to ``benchmarks/results/shapes.json`` and the table to ``shapes.md`` (written
 atomically); ``--results DIR`` puts all three elsewhere.
 """
@@ -216,13 +218,15 @@ def targets(rows: list[dict], model: str, strategy: str, budget: float) -> list[
             h = _median(rows, obj, strategy, model, t, "hausdorff_pct")
             out.append(
                 (
-                    f"{obj}: Hausdorff <= {lim:g} % at {t:g} m (median {h})",
+                    f"{obj}: Hausdorff <= {lim:g} % at {t:g} m (median {_pct(h)})",
                     h is not None and h <= lim,
                 )
             )
         if budget >= 4.0:
             c = _median(rows, obj, strategy, model, 4.0, "chamfer_pct")
-            out.append((f"{obj}: Chamfer <= 1.5 % at 4 m (median {c})", c is not None and c <= 1.5))
+            out.append(
+                (f"{obj}: Chamfer <= 1.5 % at 4 m (median {_pct(c)})", c is not None and c <= 1.5)
+            )
         for t in (t for t in (1.0, 2.0, 4.0, 8.0) if t <= budget + 1e-9):
             for base in PROBING:
                 bm = _baseline_model(rows, obj, base, model)
@@ -247,6 +251,10 @@ def targets(rows: list[dict], model: str, strategy: str, budget: float) -> list[
                 )
             )
     return out
+
+
+def _pct(v) -> str:
+    return "none" if v is None else f"{v:.3g} %"
 
 
 def _load_range(runs: list[dict]):
