@@ -44,8 +44,8 @@ STRATEGIES = (
     "level_set",
 )
 MODELS = ("paper", "prior", "free", "prior_free", "multiscale")
-#: the best configuration measured so far by ``benchmarks/shapes.py`` (its targets are checked
-#: for it); :func:`explore`'s defaults stay the paper's until the full benchmark confirms it
+#: the best configuration measured by ``benchmarks/shapes.py`` (8 objects x 3 seeds x 4 m; its
+#: targets are checked for it): what ``kinematic.explore(shape)`` runs when no strategy is named
 RECOMMENDED_MODEL = "prior"
 RECOMMENDED_STRATEGY = "global"
 
