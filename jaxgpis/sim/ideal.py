@@ -105,13 +105,18 @@ def slide_step(
         # a poor early normal can send the ray far across the object: keep steps local
         return jnp.where(jnp.linalg.norm(along - p) <= 1.5 * step, along, closest)
 
+    def again():  # only for a pinned step: the sensed normal's grad stays off the hot path
+        n_p = jax.grad(shape.sdf)(p)
+        n_p = n_p / jnp.maximum(jnp.linalg.norm(n_p), 1e-12)
+        t = d - jnp.dot(d, n_p) * n_p
+        t_norm = jnp.linalg.norm(t)
+        return jax.lax.cond(
+            t_norm > 1e-6, lambda: one(t / jnp.maximum(t_norm, 1e-12)), lambda: first
+        )
+
     first = one(d)
-    n_p = jax.grad(shape.sdf)(p)
-    n_p = n_p / jnp.maximum(jnp.linalg.norm(n_p), 1e-12)
-    t = d - jnp.dot(d, n_p) * n_p
-    t_norm = jnp.linalg.norm(t)
-    retry = jnp.asarray(retry) & (jnp.linalg.norm(first - p) < 0.5 * step) & (t_norm > 1e-6)
-    return jax.lax.cond(retry, lambda: one(t / jnp.maximum(t_norm, 1e-12)), lambda: first)
+    pinned = jnp.asarray(retry) & (jnp.linalg.norm(first - p) < 0.5 * step)
+    return jax.lax.cond(pinned, again, lambda: first)
 
 
 def ray_cast(shape: Shape, origin, direction, max_distance: float = 3.0, tol: float = 1e-6):

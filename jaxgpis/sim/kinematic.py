@@ -252,17 +252,17 @@ class Run:
         spec = cfg.spec
         # the gate's free space: the model's free rows, and the fit's own free points (the
         # path off the surface and the points out along the sensed normals)
-        free_rows = (
+        seen_free = (
             np.vstack([self.free_rows(), F])
             if spec.prior_max_free_inside < 1.0
             else np.zeros((0, 3))
         )
-        accepted = spec.accepts(prior, free_rows)
+        accepted = spec.accepts(prior, seen_free)
         if self.progress:
             print(
                 f"  [{self.strategy:>13}] prior fit at {travel:.2f} m: cost "
                 f"{float(prior.cost):.2g} m^2, free inside "
-                f"{spec.free_inside(prior, free_rows):.3f}: {'used' if accepted else 'rejected'}",
+                f"{spec.free_inside(prior, seen_free):.3f}: {'used' if accepted else 'rejected'}",
                 flush=True,
             )
         switch = spec.start_params != spec.params and not self.switched

@@ -85,7 +85,7 @@ def converged(
     if a[-1] > threshold:
         return "threshold"
     recent = t > t[-1] - plateau_window
-    if recent.all() or not np.isfinite(plateau_window):
+    if recent.all():  # not yet a window long (always, for plateau_window = inf)
         return ""
     best_before, best_recent = a[~recent].max(), a[recent].max()
     if max(best_before, best_recent) > plateau_min and best_recent <= best_before + plateau_tol:
