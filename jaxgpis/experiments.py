@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgpis.io import FileFormatError, atomic_write
+from jaxgpis.io import FileFormatError, atomic_write, json_safe
 from jaxgpis.shapes import Shape
 from jaxgpis.sim.kinematic import STRATEGIES, ExploreResult, explore
 from jaxgpis.surface import SurfaceMesh
@@ -247,7 +247,9 @@ def write_outputs(
 
     Returns:
         ``{"summary": the summary dict, "files": [paths written], "skipped": [what was not
-        written and why]}``. Every file is written atomically; runs without a contact are left
+        written and why]}``. The returned summary keeps ``inf`` for a 5 % target never reached;
+        the JSON file, strict JSON, has ``null`` there (and for any other non-finite number).
+        Every file is written atomically; runs without a contact are left
         out of the curves and pictures; without matplotlib the pictures are skipped.
     """
     import importlib.util
@@ -286,7 +288,7 @@ def write_outputs(
         "seconds": {f"{s}/{k}": r.seconds for (s, k), r in results.items()},
         **(extra or {}),
     }
-    text = json.dumps(summary, indent=2, default=float)
+    text = json.dumps(json_safe(summary), indent=2, allow_nan=False)  # never reached: null
     files.append(atomic_write(out / f"{tag}_summary.json", text))
     return {"summary": summary, "files": [str(f) for f in files], "skipped": skipped}
 

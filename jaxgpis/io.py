@@ -15,6 +15,7 @@ trailing line that was cut off by a kill (no final newline) and raises on garbag
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Callable
@@ -22,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["FileFormatError", "append_jsonl", "atomic_write", "check_writable_dir", "read_json"]
-__all__ += ["read_jsonl", "remove_stale_temporaries"]
+__all__ += ["json_safe", "read_jsonl", "remove_stale_temporaries"]
 
 
 def _umask() -> int:
@@ -106,6 +107,21 @@ def remove_stale_temporaries(folder: str | Path) -> int:
             p.unlink(missing_ok=True)
             n += 1
     return n
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` as strict JSON data: NaN and infinities become ``None`` (JSON ``null``), NumPy
+    scalars and arrays become Python numbers and lists. For files other programs read (a
+    summary with ``Infinity`` in it is not JSON to most parsers)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if hasattr(obj, "tolist") and not isinstance(obj, (str, bytes)):  # NumPy scalar or array
+        return json_safe(obj.tolist())
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj
 
 
 def append_jsonl(path: str | Path, record: dict) -> None:

@@ -151,6 +151,8 @@ def _table_html(summary: dict) -> str:
 
     def cell(r, k):
         med, lo, hi = r[f"{k}_median"], r[f"{k}_min"], r[f"{k}_max"]
+        if med is None or lo is None or hi is None:  # no finite value (e.g. no run touched)
+            return "-"
         if r.get("seeds", 1) == 1 or (math.isclose(lo, hi) and math.isclose(med, lo)):
             return f"{med:.4f}"
         return f"{med:.4f} [{lo:.4f}, {hi:.4f}]"

@@ -560,3 +560,13 @@ def test_qpos_file_round_trip_and_garbage(tmp_path):
             replay.read_qpos(tmp_path / "bad.csv")
     with pytest.raises(FileFormatError, match="cannot read"):
         replay.read_qpos(tmp_path / "missing.csv")
+
+
+def test_summary_json_is_strict_json(explored):
+    """A 5 % target that is never reached is ``null`` in the summary, not ``Infinity`` (which
+    Python writes by default and most JSON parsers refuse)."""
+    text = (explored / "sphere_summary.json").read_text()
+    assert "Infinity" not in text and "NaN" not in text
+    reach = json.loads(text)["travel_to_5pct_hausdorff_m"]
+    values = [v for vs in reach.values() for v in vs]
+    assert values and all(v is None or (isinstance(v, float) and v > 0) for v in values)
