@@ -280,3 +280,41 @@ def test_a_plan_after_one_that_went_nowhere_retakes_pinned_steps(monkeypatch):
     res = K.explore(shapes.Sphere(radius=0.15), "greedy", budget=0.5, key=0, **FAST)
     assert res.status == "stalled"
     assert len(seen) >= 2 and seen[0] is False and all(seen[1:])
+
+
+@pytest.mark.parametrize("kind", ["greedy", "path"])
+def test_a_slide_in_chunks_is_the_slide_in_one_call(kind):
+    """explore runs long plans as chunks of SLIDE_CHUNK iterations (one compilation for every
+    plan length): the carry continues exactly, so three calls with limit=20 take the same
+    steps, samples and GP rows as one call of 60 iterations."""
+    import jaxgpis as gp
+    from jaxgpis.sim import ideal
+
+    sphere = shapes.Sphere(radius=0.15)
+    state = gp.init(gp.GPISParams(), 256, 3)  # the paper's kernel
+    p0 = jnp.array([0.15, 0.0, 0.0])
+    for a in (0.0, 0.1, 0.2):  # a short touched arc: the variance gradient is not zero at p0
+        state = gp.add(state, 0.15 * jnp.array([np.cos(a), 0.0, np.sin(a)]), 0.0)
+    state = gp.add(state, jnp.array([0.3, 0.0, 0.0]), 1.0)
+    kw = dict(shape=sphere, max_steps=64)
+    until, spacing = jnp.asarray(10.0), jnp.asarray(0.01)
+    wp = jnp.array([[0.0, 0.15, 0.0], [-0.15, 0.0, 0.0], [0.0, -0.15, 0.0], [0.0, 0.0, 0.15]])
+
+    def call(slide, limit):
+        if kind == "greedy":
+            return ideal.greedy_slide(slide, until, jnp.asarray(0.05), spacing, limit=limit, **kw)
+        return ideal.path_slide(slide, wp, jnp.int32(4), until, spacing, limit=limit, **kw)
+
+    one, path1, c1 = call(ideal.Slide.start(state, p0), jnp.int32(60))
+    slide, parts = ideal.Slide.start(state, p0), []
+    for _ in range(3):
+        slide, buf, c = call(slide, jnp.int32(20))
+        parts.append(np.asarray(buf[: int(c)]))
+    chunked = np.concatenate(parts)
+    assert int(c1) > 40  # it slid: most of the 60 iterations took a sample
+    np.testing.assert_array_equal(chunked, np.asarray(path1[: int(c1)]))
+    n = int(one.state.n)
+    assert n == int(slide.state.n) == int(c1) + 4
+    for a, b in ((slide.state.Lt, one.state.Lt), (slide.state.w, one.state.w)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(slide.travel) == float(one.travel) and int(slide.waypoint) == int(one.waypoint)

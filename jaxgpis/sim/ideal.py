@@ -243,6 +243,13 @@ class _Loop(NamedTuple):
     steps: jax.Array  # iterations of this call
 
 
+def _steps_left(loop: _Loop, max_steps: int, limit) -> jax.Array:
+    """Whether the loop may take another iteration: fewer than ``max_steps`` (the buffer) and,
+    when given, fewer than the dynamic ``limit``."""
+    more = loop.steps < max_steps
+    return more if limit is None else more & (loop.steps < limit)
+
+
 def _advance(
     loop: _Loop, shape, p_new, d, spacing, normals, magnitude, waypoint=None, free=()
 ) -> _Loop:
@@ -281,11 +288,15 @@ def greedy_slide(
     magnitude: float = 5.0,
     free: tuple = (),
     retry: Any = False,
+    limit: Any = None,
 ) -> tuple[Slide, jax.Array, jax.Array]:
     """Greedy sliding (eq. 28) until ``travel >= until``, ``max_steps`` iterations, or
     :data:`BLOCKED_LIMIT` blocked steps in a row: one GP update and one step per sample
     (plus the free-space rows ``free`` of :func:`observe_contact`); ``retry``: a blocked step is
-    retaken in the sensed tangent plane (:func:`slide_step`).
+    retaken in the sensed tangent plane (:func:`slide_step`). ``limit`` (dynamic, optional):
+    at most ``min(limit, max_steps)`` iterations, so calls with different step budgets share
+    one compilation (``max_steps`` sizes the path buffer); the carry continues exactly in a
+    next call.
 
     Returns:
         ``(slide, path, count)``: the carry, the ``(max_steps + 1, 3)`` contact samples of this
@@ -293,7 +304,8 @@ def greedy_slide(
     """
 
     def cond(c: _Loop):
-        return (c.slide.travel < until) & (c.steps < max_steps) & (c.slide.blocked < BLOCKED_LIMIT)
+        more = _steps_left(c, max_steps, limit)
+        return (c.slide.travel < until) & more & (c.slide.blocked < BLOCKED_LIMIT)
 
     def body(c: _Loop):
         sl = c.slide
@@ -321,17 +333,20 @@ def path_slide(
     magnitude: float = 5.0,
     free: tuple = (),
     retry: Any = False,
+    limit: Any = None,
 ) -> tuple[Slide, jax.Array, jax.Array]:
     """Slide towards successive waypoints (projected into the GP tangent plane) until all
-    ``n_waypoints`` are reached, ``travel >= until`` or ``max_steps`` iterations. A waypoint
-    the probe cannot get closer to (blocked by the true surface) is skipped.
+    ``n_waypoints`` are reached, ``travel >= until`` or ``max_steps`` iterations (``limit``:
+    as in :func:`greedy_slide`). A waypoint the probe cannot get closer to (blocked by the
+    true surface) is skipped.
 
     Returns:
         ``(slide, path, count)`` as :func:`greedy_slide`; ``slide.waypoint`` is the next one.
     """
 
     def cond(c: _Loop):
-        return (c.slide.waypoint < n_waypoints) & (c.slide.travel < until) & (c.steps < max_steps)
+        more = _steps_left(c, max_steps, limit)
+        return (c.slide.waypoint < n_waypoints) & (c.slide.travel < until) & more
 
     def body(c: _Loop):
         sl = c.slide

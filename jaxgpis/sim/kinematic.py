@@ -357,34 +357,55 @@ class Run:
         )
         togo = until - float(slide.travel)
         if plan.kind == PlanKind.GREEDY:
-            steps = _bucket(int(math.ceil(togo / cfg.spacing * 4)) + 8)
-            slide, buf, count = ideal.greedy_slide(
-                slide,
-                jnp.asarray(until, dtype),
-                jnp.asarray(cfg.alpha, dtype),
-                jnp.asarray(cfg.spacing, dtype),
-                acquisition=plan.acquisition,
-                max_steps=steps,
-                **kw,
-            )
+            steps = int(math.ceil(togo / cfg.spacing * 4)) + 8
+
+            def call(slide, limit):
+                return ideal.greedy_slide(
+                    slide,
+                    jnp.asarray(until, dtype),
+                    jnp.asarray(cfg.alpha, dtype),
+                    jnp.asarray(cfg.spacing, dtype),
+                    acquisition=plan.acquisition,
+                    max_steps=SLIDE_CHUNK,
+                    limit=limit,
+                    **kw,
+                )
+
+            def done(slide):
+                return int(slide.blocked) >= ideal.BLOCKED_LIMIT
+
         else:
             pts = plan.waypoints[:_MAX_WAYPOINTS]
-            wp = np.zeros((_MAX_WAYPOINTS, 3))
-            wp[: len(pts)] = pts
+            wp = jnp.asarray(np.pad(pts, ((0, _MAX_WAYPOINTS - len(pts)), (0, 0))), dtype)
             rest = np.vstack([np.asarray(slide.p)[None], pts[int(slide.waypoint) :]])
             length = float(np.linalg.norm(np.diff(rest, axis=0), axis=1).sum())
-            steps = _bucket(int(3 * min(length, togo) / cfg.spacing) + len(pts) + 8)
-            slide, buf, count = ideal.path_slide(
-                slide,
-                jnp.asarray(wp, dtype),
-                jnp.int32(len(pts)),
-                jnp.asarray(until, dtype),
-                jnp.asarray(cfg.spacing, dtype),
-                max_steps=steps,
-                **kw,
-            )
-        self.state = slide.state
-        self.log(np.asarray(buf[: int(count)]), True)
+            steps = int(3 * min(length, togo) / cfg.spacing) + len(pts) + 8
+
+            def call(slide, limit):
+                return ideal.path_slide(
+                    slide,
+                    wp,
+                    jnp.int32(len(pts)),
+                    jnp.asarray(until, dtype),
+                    jnp.asarray(cfg.spacing, dtype),
+                    max_steps=SLIDE_CHUNK,
+                    limit=limit,
+                    **kw,
+                )
+
+            def done(slide):
+                return int(slide.waypoint) >= len(pts)
+
+        # chunks of at most SLIDE_CHUNK iterations, one compilation whatever the plan's length;
+        # the carry continues exactly from chunk to chunk
+        while steps > 0:
+            limit = min(steps, SLIDE_CHUNK)
+            slide, buf, count = call(slide, jnp.int32(limit))
+            self.state = slide.state
+            self.log(np.asarray(buf[: int(count)]), True)
+            steps -= limit
+            if float(slide.travel) >= until or done(slide) or int(count) == 0:
+                break
         return slide
 
     def touch(self, plan: Plan, p: np.ndarray, travel: float) -> tuple[np.ndarray, float]:
@@ -469,9 +490,8 @@ _approach_jit = jax.jit(
 )
 
 
-def _bucket(k: int) -> int:
-    """Round a static loop bound up to a power of two so segments share compilations."""
-    return 1 << max(4, int(k - 1).bit_length())
+SLIDE_CHUNK = 128
+"""Iterations of one jitted slide call (its static path buffer); longer plans run in chunks."""
 
 
 def drive(run: Run, rec: Recorder, policy: Policy, p: np.ndarray) -> str:
