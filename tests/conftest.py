@@ -116,3 +116,29 @@ def pytest_unconfigure(config):
         import shutil
 
         shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
+
+
+#: the files that take longest (``dev.py test`` prints the slowest tests), first: ``dev.py test``
+#: hands whole files to the two xdist workers in collection order (``--dist loadfile``), so a
+#: long file collected last would run alone at the end (measured: 15.7 min with the shape
+#: claims, alphabetically late, running last; longest-first is the classic fix)
+LONGEST_FIRST = (
+    "test_shape_claims.py",
+    "test_physics_policy.py",
+    "test_models.py",
+    "test_examples.py",
+    "test_physics_defaults.py",
+    "test_physics_guards.py",
+    "test_kinematic.py",
+    "test_readme.py",
+    "test_normal_finding.py",
+    "test_rollout_batch.py",
+    "test_normal_steps.py",
+    "test_sharding.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Collect the longest files first (a stable sort: the order inside a file is kept)."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))

@@ -439,4 +439,4 @@ def valid_data(state: GPISState) -> tuple[np.ndarray, np.ndarray]:
     With gradient observations these are rows of functionals: ``state.coef[:n]`` says which.
     """
     n = int(state.n)
-    return np.asarray(state.X[:n]), np.asarray(state.y[:n])
+    return np.asarray(state.X)[:n], np.asarray(state.y)[:n]  # host slices: no compile per n

@@ -295,10 +295,10 @@ class Run:
     def free_rows(self) -> np.ndarray:
         """``(k, 3)`` inputs of the model's free-space value rows (target > 0)."""
         n = int(self.state.n)
-        y = np.asarray(self.state.y[:n])
-        free = np.asarray(self.state.X[:n])[y > 0]
+        y = np.asarray(self.state.y)[:n]  # slice on the host: a device slice compiles per n
+        free = np.asarray(self.state.X)[:n][y > 0]
         if self.state.coef is not None:
-            c = np.asarray(self.state.coef[:n])[y > 0]
+            c = np.asarray(self.state.coef)[:n][y > 0]
             free = free[(c[:, 0] == 1) & np.all(c[:, 1:] == 0, axis=1)]
         return free
 
@@ -402,7 +402,7 @@ class Run:
             limit = min(steps, SLIDE_CHUNK)
             slide, buf, count = call(slide, jnp.int32(limit))
             self.state = slide.state
-            self.log(np.asarray(buf[: int(count)]), True)
+            self.log(np.asarray(buf)[: int(count)], True)  # host slice: no compile per count
             steps -= limit
             if float(slide.travel) >= until or done(slide) or int(count) == 0:
                 break

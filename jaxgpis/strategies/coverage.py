@@ -40,11 +40,11 @@ __all__ = ["CoveragePath", "CoveragePolicy", "contact_points", "coverage_path"]
 def contact_points(state: GPISState) -> np.ndarray:
     """``(k, d)`` inputs of the state's contact rows: value observations with target 0."""
     n = int(state.n)
-    X = np.asarray(state.X[:n], np.float64)
-    y = np.asarray(state.y[:n])
+    X = np.asarray(state.X, np.float64)[:n]  # host slices: no compile per n
+    y = np.asarray(state.y)[:n]
     is_contact = y == 0
     if state.coef is not None:
-        c = np.asarray(state.coef[:n])
+        c = np.asarray(state.coef)[:n]
         is_contact &= (c[:, 0] == 1) & np.all(c[:, 1:] == 0, axis=1)
     return X[is_contact]
 

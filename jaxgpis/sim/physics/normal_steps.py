@@ -165,7 +165,7 @@ def find_normals(
         x = slow.query
         if cur["start"] is None:  # the first contact point
             n = int(slow.gp.n)
-            X, y = np.asarray(slow.gp.X[:n]), np.asarray(slow.gp.y[:n])
+            X, y = np.asarray(slow.gp.X)[:n], np.asarray(slow.gp.y)[:n]
             cur["start"] = X[np.flatnonzero(y == 0)[0]] if np.any(y == 0) else np.asarray(x)
             cur["travel0"] = 0.0
         k = cur["k"]

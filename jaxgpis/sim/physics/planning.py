@@ -125,7 +125,7 @@ class PlanDriver:
             return None  # still approaching: nothing to plan on
         if self.plan is None:
             n = int(slow.gp.n)
-            if int(np.sum(np.asarray(slow.gp.y[:n]) == 0)) < self.min_contacts:
+            if int(np.sum(np.asarray(slow.gp.y)[:n] == 0)) < self.min_contacts:
                 return None  # too few contacts for a surface estimate yet: greedy
         plan = self.plan
         due = plan is None or stalled
