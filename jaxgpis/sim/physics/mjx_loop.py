@@ -442,8 +442,12 @@ def batch_rollout(
 
     ``chunk``: run the batch as ``vmap``-ed chunks of this many runs one after another inside
     the same compiled program (``lax.map``); a batch that is not a multiple is padded with
-    copies of its first member (dropped from the result). Same results as one ``vmap`` (each
-    run is independent); see benchmarks/results/batch_scaling.json for when it is faster.
+    copies of its first member (dropped from the result). The same runs as one ``vmap`` (each
+    run is independent) up to floating-point rounding, which contact dynamics amplify: in
+    float32 the tips of 128 two-second runs differed by up to 0.8 mm. On CPU, chunks of 32 are
+    faster for large batches: 128 runs cost 1.27x batch 32 per run as 4 chunks of 32, 1.93x as
+    one ``vmap`` (the batch's working set leaves the L2 cache;
+    ``benchmarks/results/batch_scaling.json``).
     """
     d0, n_slow, cap, dtype, configs = prepare(scene, configs)
     cfg = jax.tree.map(
