@@ -270,12 +270,13 @@ class Run:
             # the first fit: switch from the start GP to the model's GP (one refactorisation
             # of the n rows so far; every later fit is one forward solve)
             X, y = gpis.valid_data(self.state)
-            coef = None if self.state.coef is None else self.state.coef[: int(self.state.n)]
-            state = gpis.fit(
+            coef = self.state.coef
+            coef = None if coef is None else jnp.asarray(np.asarray(coef)[: len(X)])
+            state = _fit_jit(
                 spec.params.cast(dtype),
-                X,
-                y,
-                self.capacity,
+                jnp.asarray(X, dtype),
+                jnp.asarray(y, dtype),
+                capacity=self.capacity,
                 coef=coef,
                 prior=prior if accepted else None,
             )
@@ -486,6 +487,9 @@ def _padded(X: np.ndarray, minimum: int = 64) -> tuple[np.ndarray, np.ndarray]:
 
 _fit_prior_jit = jax.jit(lambda X, m, F, fm: priors.fit_prior(X, m, F, fm))
 _set_prior_jit = jax.jit(lambda state, prior: gpis.set_prior(state, prior))
+# the model switch's refactorisation as one program (eagerly, gpis.fit compiled each of its
+# ~60 operations for every new n: about 2.5 s per run); a failure comes back as the status
+_fit_jit = jax.jit(gpis.fit, static_argnames=("capacity",))
 _HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
 _approach_jit = jax.jit(
     lambda o, d, r, sp, fm, *, shape, n_max: ideal.approach(shape, o, d, r, sp, fm, n_max),
