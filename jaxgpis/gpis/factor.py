@@ -328,11 +328,12 @@ def fit(
             raise GPISError(f"fit: coef must have shape ({n}, {dim + 1}), got {coef.shape}")
     prior = check_prior(prior, dim, dtype, "fit")
     concrete = is_concrete(params, X, y, coef, prior)
-    if concrete and not (bool(jnp.isfinite(X).all()) and bool(jnp.isfinite(y).all())):
+    # concrete checks on the host (NumPy): jnp reductions would compile once per n
+    if concrete and not (np.isfinite(np.asarray(X)).all() and np.isfinite(np.asarray(y)).all()):
         raise GPISError("fit: the data contain NaN or inf", Status.NONFINITE)
-    if concrete and coef is not None and not bool(jnp.isfinite(coef).all()):
+    if concrete and coef is not None and not np.isfinite(np.asarray(coef)).all():
         raise GPISError("fit: coef contains NaN or inf", Status.NONFINITE)
-    state = _fit_impl(params.cast(dtype), X, y, capacity, coef, prior)
+    state = _fit_jit(params.cast(dtype), X, y, capacity, coef, prior)
     if concrete:
         raise_for(state.status, "fit")
     return state
@@ -431,6 +432,11 @@ def _check_capacity_memory(where: str, capacity: int, dim: int, dtype) -> None:
         "lower the capacity (or the number of points it must hold)",
         error=GPISError,
     )
+
+
+# one program per (n, capacity): run eagerly, the ~60 operations of a fit were each compiled for
+# every new n (about 2.5 s per new n in an exploration's model switch)
+_fit_jit = jax.jit(_fit_impl, static_argnums=(3,))
 
 
 def valid_data(state: GPISState) -> tuple[np.ndarray, np.ndarray]:

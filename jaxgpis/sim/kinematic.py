@@ -27,6 +27,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import jax
@@ -271,12 +272,12 @@ class Run:
             # of the n rows so far; every later fit is one forward solve)
             X, y = gpis.valid_data(self.state)
             coef = self.state.coef
-            coef = None if coef is None else jnp.asarray(np.asarray(coef)[: len(X)])
-            state = _fit_jit(
+            coef = None if coef is None else np.asarray(coef)[: len(X)]
+            state = gpis.fit(
                 spec.params.cast(dtype),
-                jnp.asarray(X, dtype),
-                jnp.asarray(y, dtype),
-                capacity=self.capacity,
+                X,
+                y,
+                self.capacity,
                 coef=coef,
                 prior=prior if accepted else None,
             )
@@ -295,11 +296,10 @@ class Run:
 
     def free_rows(self) -> np.ndarray:
         """``(k, 3)`` inputs of the model's free-space value rows (target > 0)."""
-        n = int(self.state.n)
-        y = np.asarray(self.state.y)[:n]  # slice on the host: a device slice compiles per n
-        free = np.asarray(self.state.X)[:n][y > 0]
+        X, y = gpis.valid_data(self.state)
+        free = X[y > 0]
         if self.state.coef is not None:
-            c = np.asarray(self.state.coef)[:n][y > 0]
+            c = np.asarray(self.state.coef)[: len(y)][y > 0]
             free = free[(c[:, 0] == 1) & np.all(c[:, 1:] == 0, axis=1)]
         return free
 
@@ -357,20 +357,12 @@ class Run:
             retry=jnp.asarray(self.escape),
         )
         togo = until - float(slide.travel)
+        until_ = jnp.asarray(until, dtype)
+        spacing = jnp.asarray(cfg.spacing, dtype)
         if plan.kind == PlanKind.GREEDY:
             steps = int(math.ceil(togo / cfg.spacing * 4)) + 8
-
-            def call(slide, limit):
-                return ideal.greedy_slide(
-                    slide,
-                    jnp.asarray(until, dtype),
-                    jnp.asarray(cfg.alpha, dtype),
-                    jnp.asarray(cfg.spacing, dtype),
-                    acquisition=plan.acquisition,
-                    max_steps=SLIDE_CHUNK,
-                    limit=limit,
-                    **kw,
-                )
+            run = partial(ideal.greedy_slide, acquisition=plan.acquisition, **kw)
+            args = (until_, jnp.asarray(cfg.alpha, dtype), spacing)
 
             def done(slide):
                 return int(slide.blocked) >= ideal.BLOCKED_LIMIT
@@ -381,18 +373,8 @@ class Run:
             rest = np.vstack([np.asarray(slide.p)[None], pts[int(slide.waypoint) :]])
             length = float(np.linalg.norm(np.diff(rest, axis=0), axis=1).sum())
             steps = int(3 * min(length, togo) / cfg.spacing) + len(pts) + 8
-
-            def call(slide, limit):
-                return ideal.path_slide(
-                    slide,
-                    wp,
-                    jnp.int32(len(pts)),
-                    jnp.asarray(until, dtype),
-                    jnp.asarray(cfg.spacing, dtype),
-                    max_steps=SLIDE_CHUNK,
-                    limit=limit,
-                    **kw,
-                )
+            run = partial(ideal.path_slide, **kw)
+            args = (wp, jnp.int32(len(pts)), until_, spacing)
 
             def done(slide):
                 return int(slide.waypoint) >= len(pts)
@@ -401,7 +383,7 @@ class Run:
         # the carry continues exactly from chunk to chunk
         while steps > 0:
             limit = min(steps, SLIDE_CHUNK)
-            slide, buf, count = call(slide, jnp.int32(limit))
+            slide, buf, count = run(slide, *args, max_steps=SLIDE_CHUNK, limit=jnp.int32(limit))
             self.state = slide.state
             self.log(np.asarray(buf)[: int(count)], True)  # host slice: no compile per count
             steps -= limit
@@ -487,9 +469,6 @@ def _padded(X: np.ndarray, minimum: int = 64) -> tuple[np.ndarray, np.ndarray]:
 
 _fit_prior_jit = jax.jit(lambda X, m, F, fm: priors.fit_prior(X, m, F, fm))
 _set_prior_jit = jax.jit(lambda state, prior: gpis.set_prior(state, prior))
-# the model switch's refactorisation as one program (eagerly, gpis.fit compiled each of its
-# ~60 operations for every new n: about 2.5 s per run); a failure comes back as the status
-_fit_jit = jax.jit(gpis.fit, static_argnames=("capacity",))
 _HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
 _approach_jit = jax.jit(
     lambda o, d, r, sp, fm, *, shape, n_max: ideal.approach(shape, o, d, r, sp, fm, n_max),

@@ -30,7 +30,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from jaxgpis import surface
-from jaxgpis.gpis import GPISError, GPISState
+from jaxgpis.gpis import GPISError, GPISState, valid_data
 from jaxgpis.strategies.global_path import edge_weights, mesh_edges
 from jaxgpis.strategies.policies import GlobalPolicy, Observation
 
@@ -39,12 +39,11 @@ __all__ = ["CoveragePath", "CoveragePolicy", "contact_points", "coverage_path"]
 
 def contact_points(state: GPISState) -> np.ndarray:
     """``(k, d)`` inputs of the state's contact rows: value observations with target 0."""
-    n = int(state.n)
-    X = np.asarray(state.X, np.float64)[:n]  # host slices: no compile per n
-    y = np.asarray(state.y)[:n]
+    X, y = valid_data(state)
+    X = X.astype(np.float64)
     is_contact = y == 0
     if state.coef is not None:
-        c = np.asarray(state.coef)[:n]
+        c = np.asarray(state.coef)[: len(y)]
         is_contact &= (c[:, 0] == 1) & np.all(c[:, 1:] == 0, axis=1)
     return X[is_contact]
 
