@@ -150,6 +150,16 @@ def shapes(res: dict) -> str:
         f"{st['simulator']}; median [min, max] over the seeds; {len(missing)} runs missing"
     )
     out = table(head, rows) + "\n\n" + settings_line(data, "shapes.json", what)
+    if data.get("floors"):
+        parts = ", ".join(
+            f"{obj} {f['hausdorff_pct']:.1f} / {f['chamfer_pct']:.2f}"
+            for obj, f in data["floors"].items()
+        )
+        out += (
+            "\n\nThe metric grid's own floor (the true surface meshed on the runs' grid; no "
+            f"learned surface can be measured below it), Hausdorff / Chamfer % of the diagonal: "
+            f"{parts}."
+        )
     checks = data.get("targets", [])
     if checks:
         rec = st.get("recommended", {})

@@ -40,7 +40,7 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from jaxgpis import experiments, shapes  # noqa: E402
+from jaxgpis import experiments, metrics, shapes  # noqa: E402
 from jaxgpis.io import FileFormatError, append_jsonl, atomic_write, read_json, read_jsonl  # noqa: E402
 from jaxgpis.sim import kinematic  # noqa: E402
 
@@ -207,9 +207,13 @@ def _median(rows, obj, strat, model, travel, field):
     return None
 
 
-def targets(rows: list[dict], model: str, strategy: str, budget: float) -> list[tuple[str, bool]]:
-    """The issue's targets for the recommended (model, strategy), PASS/MISS each."""
+def targets(
+    rows: list[dict], model: str, strategy: str, budget: float, floor: dict | None = None
+) -> list[tuple[str, bool]]:
+    """The issue's targets for the recommended (model, strategy), PASS/MISS each; with
+    ``floor`` (:func:`floors`), a target below the metric grid's own floor says so."""
     out = []
+    floor = floor or {}
     objs = sorted({r["object"] for r in rows})
     for obj in objs:
         for t, lim in ((4.0, 8.0), (8.0, 5.0)):
@@ -218,14 +222,19 @@ def targets(rows: list[dict], model: str, strategy: str, budget: float) -> list[
             h = _median(rows, obj, strategy, model, t, "hausdorff_pct")
             out.append(
                 (
-                    f"{obj}: Hausdorff <= {lim:g} % at {t:g} m (median {_pct(h)})",
+                    f"{obj}: Hausdorff <= {lim:g} % at {t:g} m (median {_pct(h)}"
+                    f"{_floor_note(floor.get(obj), 'hausdorff_pct', lim)})",
                     h is not None and h <= lim,
                 )
             )
         if budget >= 4.0:
             c = _median(rows, obj, strategy, model, 4.0, "chamfer_pct")
             out.append(
-                (f"{obj}: Chamfer <= 1.5 % at 4 m (median {_pct(c)})", c is not None and c <= 1.5)
+                (
+                    f"{obj}: Chamfer <= 1.5 % at 4 m (median {_pct(c)}"
+                    f"{_floor_note(floor.get(obj), 'chamfer_pct', 1.5)})",
+                    c is not None and c <= 1.5,
+                )
             )
         for t in (t for t in (1.0, 2.0, 4.0, 8.0) if t <= budget + 1e-9):
             for base in PROBING:
@@ -255,6 +264,41 @@ def targets(rows: list[dict], model: str, strategy: str, budget: float) -> list[
 
 def _pct(v) -> str:
     return "none" if v is None else f"{v:.3g} %"
+
+
+def floors(objects, settings: dict) -> dict[str, dict]:
+    """Per object, the error of meshing the *true* surface on the runs' metric grid
+    (:func:`jaxgpis.metrics.resolution_floor`: the run's bounds, ``mesh_resolution``, the
+    truth samples of seed 0): no learned surface can be measured below it."""
+    margin = kinematic.ExploreConfig().margin
+    n = settings["hausdorff_samples"]
+    out = {}
+    for obj in objects:
+        shape = make_object(obj)
+        diag = shape.characteristic_size
+        f = metrics.resolution_floor(
+            shape,
+            shape.bounds(margin=margin),
+            settings["mesh_resolution"],
+            n_samples=n,
+            truth=shape.sample_surface(n, 0),
+        )
+        out[obj] = {
+            "hausdorff_m": f.hausdorff,
+            "hausdorff_pct": 100 * f.hausdorff / diag,
+            "chamfer_m": f.chamfer,
+            "chamfer_pct": 100 * f.chamfer / diag,
+            "cell_m": f.cell,
+        }
+    return out
+
+
+def _floor_note(floor: dict | None, field: str, limit: float) -> str:
+    """``"; floor X %"`` where the metric grid's own floor is above a target's limit (the
+    target cannot be met at this resolution whatever the model)."""
+    if floor is None or floor[field] <= limit:
+        return ""
+    return f"; the metric grid's own floor is {floor[field]:.3g} %: unreachable at this resolution"
 
 
 def _load_range(runs: list[dict]):
@@ -336,7 +380,22 @@ def markdown(summary: dict) -> str:
                     f"{'not reached' if reach is None else f'{reach:.2f} m'} | "
                     f"{', '.join(by[obj, strat, model, None].get('not_ok', [])) or '-'} |"
                 )
-    return "\n".join(lines)
+    note = floors_line(summary.get("floors"))
+    return "\n".join(lines) + (f"\n\n{note}" if note else "")
+
+
+def floors_line(floor: dict | None) -> str:
+    """One sentence: per object, the metric grid's own floor (Hausdorff / Chamfer, % of the
+    diagonal)."""
+    if not floor:
+        return ""
+    parts = ", ".join(
+        f"{obj} {f['hausdorff_pct']:.1f} / {f['chamfer_pct']:.2f}" for obj, f in floor.items()
+    )
+    return (
+        "Floor of the metric grid (the true surface meshed on the runs' grid, Hausdorff / "
+        f"Chamfer % of the diagonal; no learned surface can be measured below it): {parts}."
+    )
 
 
 def read_runs(jsonl: Path) -> dict[tuple, dict]:
@@ -492,7 +551,9 @@ def main(argv=None) -> int:
     ]
     rows = summarise(runs, budget, cps)
     rec_model, rec_strategy = kinematic.RECOMMENDED_MODEL, kinematic.RECOMMENDED_STRATEGY
-    checks = targets(rows, rec_model, rec_strategy, budget) if rec_model in models else []
+    print("metric floors (the true surface meshed on the runs' grid) ...", flush=True)
+    floor = floors(objects, settings)
+    checks = targets(rows, rec_model, rec_strategy, budget, floor) if rec_model in models else []
     for text, ok in checks:
         print(f"  {'PASS' if ok else 'MISS'}  {text}")
     summary = {
@@ -522,6 +583,7 @@ def main(argv=None) -> int:
         },
         "missing_runs": missing,
         "rows": rows,
+        "floors": floor,
         "targets": [{"target": t, "pass": ok} for t, ok in checks],
         "seconds": time.perf_counter() - t_start,
     }

@@ -23,17 +23,26 @@ import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
 from scipy.spatial import cKDTree
+from skimage import measure
 
 from jaxgpis import surface
 from jaxgpis.io import FileFormatError, atomic_write
 from jaxgpis.shapes import Shape, numpy_rng
 
-__all__ = ["as_points", "hausdorff", "chamfer", "travel_length", "History"]
+__all__ = [
+    "as_points",
+    "hausdorff",
+    "chamfer",
+    "resolution_floor",
+    "Floor",
+    "travel_length",
+    "History",
+]
 
 
 def _check_points(P: np.ndarray, name: str) -> np.ndarray:
@@ -140,6 +149,81 @@ def chamfer(a: Any, b: Any, n_samples: int = 20000, key: Any = None) -> float:
     """
     A, B = _both(a, b, n_samples, key)
     return float(0.5 * (_directed(A, B).mean() + _directed(B, A).mean()))
+
+
+class Floor(NamedTuple):
+    """What meshing the *true* surface on a metric grid costs (see :func:`resolution_floor`)."""
+
+    hausdorff: float
+    chamfer: float
+    cell: float  # the grid's largest cell edge (m)
+
+
+#: points per SDF call of :func:`resolution_floor` (bounds the memory of the mesh shapes)
+_FLOOR_CHUNK = 1 << 16
+
+
+def resolution_floor(
+    shape: Shape, bounds: Any, resolution: int, n_samples: int = 20000, key: Any = None, truth=None
+) -> Floor:
+    """The smallest error a metric mesh of this grid can show: the Hausdorff and Chamfer
+    distances between the true surface and *its own* marching-cubes mesh on the grid that
+    :func:`jaxgpis.surface.extract_mesh` uses for ``(bounds, resolution)``.
+
+    A learned surface meshed at this resolution is measured against the truth through the same
+    discretisation, so errors below the floor are not resolvable: a thin wall (a 6 mm bowl on
+    1.75 cm cells) or a sharp edge costs up to a cell whatever the model. With ``truth`` the
+    fixed samples a run is measured against, the floor also holds their sampling error (the
+    largest gaps between 4000 random points on a 1 m^2 surface are about 3 cm). Compare a
+    target with the floor before reading a MISS as the model's.
+
+    Args:
+        shape: the true shape (its ``sdf_batch``, positive outside, is meshed at level 0).
+        bounds: ``(2, 3)`` box of the metric mesh (e.g. ``shape.bounds(margin=cfg.margin)``).
+        resolution: grid cells per axis.
+        n_samples: samples per surface, as in :func:`hausdorff`.
+        key: sampling key of the mesh triangles (as in :func:`hausdorff`).
+        truth: the reference to measure against (points, a mesh or a ``Shape``; default
+            ``shape`` itself), e.g. the fixed truth samples of an exploration run.
+
+    Returns:
+        :class:`Floor` ``(hausdorff, chamfer, cell)`` in metres.
+
+    Raises:
+        ValueError: the true surface does not cross the grid (no sign change), or bad
+            ``bounds`` / ``resolution`` (named).
+    """
+    b = np.asarray(bounds, dtype=float)
+    if b.shape != (2, 3) or not np.all(np.isfinite(b)) or not np.all(b[1] > b[0]):
+        raise ValueError(f"bounds must be a finite (2, 3) array with upper > lower, got {bounds!r}")
+    surface.check_grid_resolution(resolution, "resolution_floor")
+    axes = surface.grid_axes(b, resolution)
+    G = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    d = np.concatenate(
+        [
+            np.asarray(shape.sdf_batch(G[i : i + _FLOOR_CHUNK]), dtype=np.float64)
+            for i in range(0, len(G), _FLOOR_CHUNK)
+        ]
+    ).reshape([len(a) for a in axes])
+    if not (d.min() < 0.0 < d.max()):
+        raise ValueError(
+            f"the true surface of {type(shape).__name__} does not cross the grid of bounds "
+            f"{b.tolist()} at resolution {resolution}"
+        )
+    spacing = tuple(float(a[1] - a[0]) for a in axes)
+    V, F, _, _ = measure.marching_cubes(d, level=0.0, spacing=spacing)
+    mesh = _Mesh(V + b[0], F)
+    ref = shape if truth is None else truth
+    return Floor(
+        hausdorff(mesh, ref, n_samples=n_samples, key=key),
+        chamfer(mesh, ref, n_samples=n_samples, key=key),
+        max(spacing),
+    )
+
+
+class _Mesh(NamedTuple):
+    vertices: np.ndarray
+    faces: np.ndarray
 
 
 def normal_error(state: Any, points: Any, true_normals: Any) -> float:

@@ -178,8 +178,11 @@ def evaluate_normals(state: GPISState, points, chunk: int | None = None, b=None)
     )
 
 
-def _grid_axes(bounds: np.ndarray, res: int, dtype) -> list[np.ndarray]:
-    return [np.linspace(bounds[0, a], bounds[1, a], res + 1, dtype=dtype) for a in range(3)]
+def grid_axes(bounds, resolution: int, dtype=np.float64) -> list[np.ndarray]:
+    """The sample coordinates of the grid :func:`extract_mesh` meshes on: ``resolution`` cells
+    (``resolution + 1`` samples) per axis of ``bounds``, ends included."""
+    b = np.asarray(bounds)
+    return [np.linspace(b[0, a], b[1, a], resolution + 1, dtype=dtype) for a in range(3)]
 
 
 def _lattice_points(axes, step: int, idx: tuple[np.ndarray, ...]) -> np.ndarray:
@@ -211,7 +214,7 @@ def evaluate_grid(state: GPISState, bounds, resolution: int, coarse: int = 4, b=
     """
     res = check_grid_resolution(resolution, "evaluate_grid")
     bounds = _check_bounds(bounds)
-    axes = _grid_axes(bounds, res, state.dtype)
+    axes = grid_axes(bounds, res, state.dtype)
     step = max(int(coarse), 1)
     while step > 1 and res % step:
         step //= 2

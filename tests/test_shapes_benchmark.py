@@ -127,6 +127,22 @@ def test_targets_compare_with_the_probing_baselines(summary):
     assert t["box: Hausdorff <= 5 % with less travel than random_probe"]
 
 
+def test_the_metric_floor_is_reported_and_named_where_a_target_is_below_it(summary):
+    data, table = summary
+    f = data["floors"]["box"]
+    # the box on the runs' grid (margin 0.2, 40 cells: 2.25 cm cells) misses its own edges and
+    # corners by a fraction of a cell; 4000 truth samples add their gaps
+    assert f["cell_m"] == pytest.approx(0.9 / 40)
+    assert 0 < f["hausdorff_m"] < 2 * f["cell_m"] and 0 < f["chamfer_m"] < f["hausdorff_m"]
+    assert f["hausdorff_pct"] == pytest.approx(100 * f["hausdorff_m"] / DIAG)
+    assert "Floor of the metric grid" in table
+    # a target below the floor says it cannot be met at this resolution; one above does not
+    high = {"box": {**f, "hausdorff_pct": 9.0}}
+    texts = [t for t, _ in bench.targets(data["rows"], *REC.split(":")[::-1], 4.0, high)]
+    assert any("8 % at 4 m" in t and "unreachable" in t for t in texts)
+    assert not any("unreachable" in c["target"] for c in data["targets"])
+
+
 def test_bad_configs_and_shards_are_refused(tmp_path, capsys):
     assert _call("--configs", "greedy:nope", "--results", str(tmp_path), "--summarise-only") == 2
     assert "--configs" in capsys.readouterr().err
