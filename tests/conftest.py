@@ -69,6 +69,31 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+#: XLA's own defaults, for the few programs the suite runs long enough for optimisation to pay
+XLA_DEFAULT_PIPELINE = {
+    "xla_backend_optimization_level": 2,
+    "xla_llvm_disable_expensive_passes": False,
+}
+
+
+def _optimise_the_hot_programs() -> None:
+    """The superquadric prior fit (8 starts x 40 Levenberg-Marquardt steps on 1,536 padded rows,
+    re-run every 0.25 m of a prior-model run) is compiled with XLA's default pipeline, as users
+    get it: under the cheap pipeline it ran 3.3x slower (1.8 vs 0.54 s a fit, measured on the
+    box's data at the same compile time) and was most of the shape-claims tests' time."""
+    if os.environ.get("JAXGPIS_TEST_XLA_OPT", "0") == "1":
+        return
+    from jaxgpis import priors
+
+    priors._fit_jit = jax.jit(
+        priors._fit_impl,
+        static_argnames=("iters", "ellipsoid"),
+        compiler_options=XLA_DEFAULT_PIPELINE,
+    )
+
+
+_optimise_the_hot_programs()
+
 # Tolerances keyed by dtype: (rtol, atol) for comparisons against float64 numpy references.
 TOL = {np.float32: (2e-3, 2e-4), np.float64: (1e-8, 1e-10)}
 

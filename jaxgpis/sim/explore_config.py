@@ -352,7 +352,10 @@ class ExploreResult:
         status: ``"ok"``, ``"threshold"`` (stopped by ``u_threshold``), ``"stalled"`` (the
             strategy cannot move the probe any more, e.g. greedy at the maximum of a
             normal-finding acquisition, where the global re-plan has nowhere better to go) or
-            ``"no_contact"``.
+            ``"no_contact"``, or ``"no_surface"`` (the run went its way but its final model
+            has no zero level set in the bounds: nothing to mesh, the metrics are NaN; seen
+            with the paper's model after a few touches of a thin object, whose free-space
+            rays lift the mean above zero everywhere).
         travel: ``(K,)`` travel (m) at the checkpoints (0 = first contact).
         n_points: ``(K,)`` data points in the model.
         uncertainty: ``(K,)`` uncertainty measure (eq. 8).

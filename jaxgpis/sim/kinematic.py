@@ -170,6 +170,21 @@ class Recorder:
         return thr is not None and np.isfinite(U) and U < thr
 
 
+def _inside_point_near(shape: Shape, c: np.ndarray, dtype, depth: float = 0.01):
+    """A point of the object near ``c``: the nearest of 2000 surface samples, then ``depth``
+    (m) inwards along its normal (or 30 % of it, for thin walls) where that is inside; None
+    where no such point is found. (Sampling rather than projecting along the SDF's gradient,
+    which vanishes on a medial axis, e.g. at the centre of a torus.)"""
+    P = np.asarray(shape.sample_surface(2000, 0), float)
+    p = jnp.asarray(P[np.argmin(np.linalg.norm(P - np.asarray(c)[None], axis=1))], dtype)
+    n = shape.normal(p)
+    for s in (depth, 0.3 * depth):
+        q = p - s * n
+        if bool(jnp.all(jnp.isfinite(q))) and float(shape.sdf(q)) < 0:
+            return np.asarray(q, float)
+    return None
+
+
 class Run:
     """The idealised world of one run: the true shape, the data, the probe, travel, sensing and
     the model events (prior re-fits); :func:`drive` executes a policy's plans in it."""
@@ -308,13 +323,32 @@ class Run:
         self.contact.extend([contact] * len(points))
 
     def approach(self):
-        """Move along the start direction until the first contact; record free space on the way."""
+        """Move along the start direction until the first contact; record free space on the way.
+
+        The ray passes through the centre of the object's bounds (plus ``start_offset``). Where
+        that misses the object (a banana or a ring seen edge-on: the centre of the bounds is
+        outside it), the probe, having recorded the free space it went through, approaches
+        again along the same direction through a point just inside the object nearest that
+        centre; ``None`` only when that misses too.
+        """
+        contact = self._approach(self.cfg.start_offset)
+        if contact is not None:
+            return contact
+        aim = _inside_point_near(self.shape, self.bounds_centre(), self.state.dtype)
+        if aim is None:
+            return None
+        return self._approach(aim - self.bounds_centre() + np.asarray(self.cfg.start_offset))
+
+    def bounds_centre(self) -> np.ndarray:
+        return np.asarray(self.shape.bounds(margin=self.cfg.margin)).mean(0)
+
+    def _approach(self, offset):
         cfg, shape = self.cfg, self.shape
         dtype = self.state.dtype
         origin, d, reach = ideal.start_ray(
             shape,
             jnp.asarray(cfg.start_direction, dtype),
-            jnp.asarray(cfg.start_offset, dtype),
+            jnp.asarray(offset, dtype),
             cfg.margin,
         )
         if float(shape.sdf(origin)) <= 0.0:
@@ -607,6 +641,13 @@ def explore(
     rec = Recorder(run)
     rec.record(0.0)
     status = drive(run, rec, policy, p)
+    if status == "ok" and (rec.mesh is None or rec.mesh.is_empty):
+        return run.result(
+            rec,
+            "no_surface",
+            "the final model has no zero level set inside the bounds (its mean does not change "
+            "sign there): there is no learned surface to measure",
+        )
     return run.result(rec, status)
 
 
