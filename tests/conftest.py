@@ -77,18 +77,17 @@ XLA_DEFAULT_PIPELINE = {
 
 
 def _optimise_the_hot_programs() -> None:
-    """The superquadric prior fit (8 starts x 40 Levenberg-Marquardt steps on 1,536 padded rows,
-    re-run every 0.25 m of a prior-model run) is compiled with XLA's default pipeline, as users
-    get it: under the cheap pipeline it ran 3.3x slower (1.8 vs 0.54 s a fit, measured on the
-    box's data at the same compile time) and was most of the shape-claims tests' time."""
+    """The simulator's superquadric prior fit (8 starts x 40 Levenberg-Marquardt steps on 1,536
+    padded rows, re-run every 0.25 m of a prior-model run) is compiled with XLA's default
+    pipeline, as users get it: under the cheap pipeline a fit ran 3.3x slower (1.8 vs 0.54 s on
+    the box's data, about the same compile time); the shape-claims box fixture went 64 -> 52 s.
+    (On the simulator's top-level jit: ``compiler_options`` cannot go on a nested one.)"""
     if os.environ.get("JAXGPIS_TEST_XLA_OPT", "0") == "1":
         return
-    from jaxgpis import priors
+    from jaxgpis.sim import kinematic
 
-    priors._fit_jit = jax.jit(
-        priors._fit_impl,
-        static_argnames=("iters", "ellipsoid"),
-        compiler_options=XLA_DEFAULT_PIPELINE,
+    kinematic._fit_prior_jit = jax.jit(
+        kinematic._fit_prior_padded, compiler_options=XLA_DEFAULT_PIPELINE
     )
 
 

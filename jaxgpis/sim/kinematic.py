@@ -501,7 +501,11 @@ def _padded(X: np.ndarray, minimum: int = 64) -> tuple[np.ndarray, np.ndarray]:
     return out, np.arange(cap) < n
 
 
-_fit_prior_jit = jax.jit(lambda X, m, F, fm: priors.fit_prior(X, m, F, fm))
+def _fit_prior_padded(X, mask, F, free_mask) -> priors.PriorParams:
+    return priors.fit_prior(X, mask, F, free_mask)
+
+
+_fit_prior_jit = jax.jit(_fit_prior_padded)
 _set_prior_jit = jax.jit(lambda state, prior: gpis.set_prior(state, prior))
 _HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
 _approach_jit = jax.jit(
