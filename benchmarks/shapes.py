@@ -83,6 +83,27 @@ def checkpoints_of(budget: float, checkpoints=None) -> tuple[float, ...]:
     return tuple(t for t in cps if t <= budget + 1e-9) or (budget,)
 
 
+def fine_metrics(res, shape, seed: int, resolution: int, n_samples: int) -> dict | None:
+    """Hausdorff and Chamfer of a run's FINAL model meshed at ``resolution`` cells per axis
+    (no variance), against the run's own truth samples, with the grid's floor there: thin
+    walls need finer cells than the checkpoints' metric meshes (the bowl's floor is 9.1 % at
+    40 cells, 2.2 % at 100)."""
+    from jaxgpis import surface
+
+    bounds = shape.bounds(margin=kinematic.ExploreConfig().margin)
+    truth = shape.sample_surface(n_samples, seed)
+    mesh = surface.extract_mesh(res.state, bounds, resolution, with_variance=False)
+    floor = metrics.resolution_floor(shape, bounds, resolution, n_samples, truth=truth)
+    out = {"resolution": resolution, "floor_hausdorff": floor.hausdorff}
+    if mesh.is_empty:
+        return {**out, "hausdorff": None, "chamfer": None}
+    return {
+        **out,
+        "hausdorff": metrics.hausdorff(mesh, truth, n_samples=n_samples),
+        "chamfer": metrics.chamfer(mesh, truth, n_samples=n_samples),
+    }
+
+
 def run_one(
     obj: str,
     strategy: str,
@@ -92,8 +113,11 @@ def run_one(
     settings: dict,
     log=None,
     checkpoints=None,
+    final_resolution: int | None = None,
 ):
-    """One exploration; ``log(record)`` (if given) gets every checkpoint as it is taken."""
+    """One exploration; ``log(record)`` (if given) gets every checkpoint as it is taken; with
+    ``final_resolution``, the final model is also measured at that resolution
+    (:func:`fine_metrics`)."""
     shape = make_object(obj)
     diag = shape.characteristic_size
     cps = checkpoints_of(budget, checkpoints)
@@ -125,6 +149,9 @@ def run_one(
         at[str(t)] = row
         last = {f: row[f] for f in ("hausdorff", "chamfer", "uncertainty")}
     reach = experiments.travel_to_reach(res, 0.05 * diag)
+    fine = None
+    if final_resolution and res.status != "no_contact":
+        fine = fine_metrics(res, shape, seed, final_resolution, settings["hausdorff_samples"])
     return {
         "kind": "run",
         "object": obj,
@@ -139,6 +166,7 @@ def run_one(
         "n_points": int(res.state.n),
         "seconds": time.perf_counter() - t0,
         "loadavg": os.getloadavg()[0],
+        **({"fine": fine} if fine is not None else {}),
     }
 
 
@@ -186,6 +214,22 @@ def summarise(runs: list[dict], budget: float, checkpoints=None) -> list[dict]:
         not_ok = sorted(f"seed {r['seed']}: {r['status']}" for r in rs if r["status"] != "ok")
         reach = [r["travel_to_5pct_m"] for r in rs]
         med = float(np.median([x if x is not None else math.inf for x in reach]))
+        fine = [r["fine"] for r in rs if r.get("fine")]
+        extra = {}
+        if fine:
+            extra = {
+                "fine_resolution": fine[0]["resolution"],
+                **{
+                    f"fine_{name}_pct": _stats(
+                        [None if f[key] is None else 100 * f[key] / diag for f in fine]
+                    )
+                    for name, key in (
+                        ("hausdorff", "hausdorff"),
+                        ("chamfer", "chamfer"),
+                        ("floor", "floor_hausdorff"),
+                    )
+                },
+            }
         rows.append(
             {
                 "object": obj,
@@ -195,6 +239,7 @@ def summarise(runs: list[dict], budget: float, checkpoints=None) -> list[dict]:
                 "travel_to_5pct_m": reach,
                 "travel_to_5pct_median_m": med if math.isfinite(med) else None,
                 "not_ok": not_ok,
+                **extra,
             }
         )
     return rows
@@ -445,6 +490,12 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--mesh-resolution", type=int, default=40)
     ap.add_argument("--hausdorff-samples", type=int, default=4000)
+    ap.add_argument(
+        "--final-resolution",
+        type=int,
+        default=None,
+        help="also mesh each run's final model at this resolution (thin walls)",
+    )
     ap.add_argument("--resume", action="store_true", help="skip runs already in the JSONL")
     ap.add_argument("--tag", default="shapes", help="results file stem")
     ap.add_argument(
@@ -531,7 +582,10 @@ def main(argv=None) -> int:
     if args.summarise_only:
         todo = []
     for i, (o, s, m, k) in enumerate(todo):
-        r = run_one(o, s, m, k, budget, settings, lambda rec: append_jsonl(jsonl, rec), cps)
+        r = run_one(
+            o, s, m, k, budget, settings, lambda rec: append_jsonl(jsonl, rec), cps,
+            args.final_resolution,
+        )  # fmt: skip
         done[_key(r)] = r
         append_jsonl(jsonl, r)
         last = r["at"][str(cps[-1])]

@@ -1,5 +1,6 @@
-"""The distance-valued surface models ("free", "prior_free"): the free-space rows the sensor
-adds along every contact normal, and the models' posteriors against dense numpy references."""
+"""The distance-valued surface models ("free", "prior_free", "sensed"): the free-space rows the
+sensor adds along every contact normal (and the sensed normal's gradient rows), and the models'
+posteriors against dense numpy references."""
 
 import jax
 import jax.numpy as jnp
@@ -192,5 +193,70 @@ def test_prior_free_model_is_prior_plus_a_dense_residual_solve():
     m = lambda P: np.asarray(priors.prior_mean_batch(st.prior, jnp.asarray(P)))  # noqa: E731
     Q = np.array([[0.0, 0.0, 0.0], [0.1, 0.05, -0.1], [-0.2, 0.1, 0.0], [0.16, 0.0, 0.02]])
     ref = dense_mean(X, y, m(X), Q, m(Q))
+    got = np.asarray(jax.vmap(gpis.mean, (None, 0))(st, jnp.asarray(Q)))
+    np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-9)
+
+
+def matern52_joint(A, CA, B, CB, l=0.1):
+    """Covariances of the rows ``(a f(x) + v . grad f(x))`` for a Matern-5/2 GP, written out:
+    with d = x - x', s = sqrt(5) |d| / l,
+    cov(f, f) = (1 + s + s^2/3) e^-s, cov(f(x), d_j f(x')) = 5/(3 l^2) (1 + s) e^-s d_j,
+    cov(d_i f(x), d_j f(x')) = 5/(3 l^2) e^-s ((1 + s) delta_ij - 5 d_i d_j / l^2)."""
+    D = A[:, None] - B[None]
+    r = np.sqrt((D**2).sum(-1))
+    s = np.sqrt(5) * r / l
+    e = np.exp(-s)
+    k = (1 + s + s**2 / 3) * e
+    c = 5 / (3 * l**2)
+    kfg = c * (1 + s)[..., None] * e[..., None] * D  # cov(f(x), grad f(x'))
+    kgg = (
+        c
+        * e[..., None, None]
+        * ((1 + s)[..., None, None] * np.eye(3) - 5 * D[..., :, None] * D[..., None, :] / l**2)
+    )
+    a, v, b, w = CA[:, 0], CA[:, 1:], CB[:, 0], CB[:, 1:]
+    return (
+        a[:, None] * b[None] * k
+        + a[:, None] * np.einsum("pqj,qj->pq", kfg, w)  # f(x) with grad f(x')
+        - np.einsum("pqi,pi->pq", kfg, v) * b[None]  # grad f(x) with f(x'): sign of d flips
+        + np.einsum("pi,pqij,qj->pq", v, kgg, w)
+    )
+
+
+def test_sensed_model_records_normals_and_the_shaft_and_matches_a_dense_reference():
+    """The "sensed" model: its config senses the full normal (gradient 10 n, 3 rows) unless a
+    mode is asked for, 9 rows per contact; a run's rows are, per contact, the value row, the
+    true normal times 10 and free points 2-20 cm out along it labelled tanh(10 d); the
+    posterior mean is the dense joint solve (values and gradients, Matern-5/2 written out,
+    noise 0.1 on values and 1 on gradient components)."""
+    cfg = K.ExploreConfig(model="sensed")
+    assert (cfg.normals, cfg.normal_magnitude, cfg.rows_per_contact) == ("gradient", 10.0, 9)
+    assert K.ExploreConfig(model="sensed", normals="tangent").normals == "tangent"
+    assert K.ExploreConfig(model="free").normals == "none"  # the others keep the paper's
+    res = K.explore(SPHERE, "greedy", budget=0.15, key=0, model="sensed", **FAST)
+    st = res.state
+    n = int(st.n)
+    X, y, C = (np.asarray(a[:n], float) for a in (st.X, st.y, st.coef))
+    assert res.status == "ok"
+    assert st.prior is None or float(st.prior.weight) == 0  # 15 cm: before the first prior fit
+    value = (C[:, 0] == 1) & np.all(C[:, 1:] == 0, axis=1)
+    contacts = np.flatnonzero(value & (y == 0))
+    assert len(contacts) > 5
+    offs = (0.02, 0.05, 0.1, 0.15, 0.2)
+    for i in contacts:
+        nrm = X[i] / np.linalg.norm(X[i])  # the sphere's normal, not the SDF code's
+        np.testing.assert_allclose(C[i + 1 : i + 4, 1:], np.eye(3))
+        np.testing.assert_allclose(X[i + 1 : i + 4], np.repeat(X[i][None], 3, 0))
+        np.testing.assert_allclose(y[i + 1 : i + 4], 10 * nrm, atol=1e-9)
+        for k, d in enumerate(offs):
+            np.testing.assert_allclose(X[i + 4 + k], X[i] + d * nrm, atol=1e-9)
+            assert y[i + 4 + k] == pytest.approx(np.tanh(10 * d), rel=1e-12)
+    assert n == contacts[0] + 9 * len(contacts)
+    noise = np.where(value, 0.1**2, 1.0**2)
+    G = matern52_joint(X, C, X, C) + np.diag(noise)
+    m = C[:, 0] * 1.0  # the constant prior mean 1 enters the value rows only
+    Q = np.array([[0.0, 0.0, 0.0], [0.1, 0.05, -0.1], [-0.2, 0.1, 0.0], [0.16, 0.0, 0.02]])
+    CQ = np.tile([1.0, 0, 0, 0], (len(Q), 1))
+    ref = 1.0 + matern52_joint(Q, CQ, X, C) @ np.linalg.solve(G, y - m)
     got = np.asarray(jax.vmap(gpis.mean, (None, 0))(st, jnp.asarray(Q)))
     np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-9)

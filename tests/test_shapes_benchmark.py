@@ -79,6 +79,8 @@ def summary(tmp_path_factory):
         _run(s, m, 1, [0.22, 0.06, 0.035], [1.1, 0.6, 0.32], reach=4.0),
         _run(s, m, 2, [0.30, 0.30, 0.300], [2.0, 2.0, 2.00], status="stalled"),
     ]
+    for r, h in zip(mine, (0.020, 0.025, None), strict=True):  # --final-resolution's record
+        r["fine"] = {"resolution": 100, "hausdorff": h, "chamfer": 0.004, "floor_hausdorff": 0.01}
     probes = [
         _run("random_probe", "paper", k, [0.15, 0.14, 0.13], [2.0, 1.8, 1.5]) for k in range(3)
     ] + [_run("active_probe", "paper", k, [0.18, 0.17, 0.16], [1.9, 1.2, 0.8]) for k in range(3)]
@@ -111,6 +113,21 @@ def test_medians_ranges_and_stalled_runs(summary):
     reach = next(r for r in data["rows"] if (r["strategy"], r.get("travel")) == (s, None))
     assert reach["not_ok"] == ["seed 2: stalled"] and reach["travel_to_5pct_median_m"] == 4.0
     assert "seed 2: stalled" in table
+
+
+def test_the_final_models_fine_metrics_are_summarised(summary):
+    data, _ = summary
+    s, m = REC.split(":")
+    row = next(r for r in data["rows"] if (r["strategy"], r.get("travel")) == (s, None))
+    assert row["fine_resolution"] == 100
+    # a run with no surface at the fine resolution (None) is left out of the median
+    assert row["fine_hausdorff_pct"]["n"] == 2
+    assert row["fine_hausdorff_pct"]["median"] == pytest.approx(100 * 0.0225 / DIAG)
+    assert row["fine_floor_pct"]["median"] == pytest.approx(100 * 0.01 / DIAG)
+    probe = next(
+        r for r in data["rows"] if (r["strategy"], r.get("travel")) == ("random_probe", None)
+    )
+    assert "fine_resolution" not in probe
 
 
 def test_targets_compare_with_the_probing_baselines(summary):

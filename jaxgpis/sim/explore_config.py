@@ -43,7 +43,7 @@ STRATEGIES = (
     "coverage",
     "level_set",
 )
-MODELS = ("paper", "prior", "free", "prior_free", "multiscale")
+MODELS = ("paper", "prior", "free", "prior_free", "multiscale", "sensed")
 #: the best configuration measured by ``benchmarks/shapes.py`` (8 objects x 3 seeds x 4 m; its
 #: targets are checked for it): what ``kinematic.explore(shape)`` runs when no strategy is named
 RECOMMENDED_MODEL = "prior"
@@ -75,6 +75,9 @@ class ModelSpec:
             for an accepted fit.
         keep_prior_on_reject: a rejected re-fit keeps the last accepted prior (instead of
             putting back the constant prior mean).
+        normals, normal_magnitude: the normal observations the model records at every contact
+            (``ExploreConfig.normals``, ``normal_magnitude``) when the config leaves them at
+            their defaults; None: the config's.
     """
 
     params: GPISParams
@@ -86,6 +89,8 @@ class ModelSpec:
     prior_max_free_inside: float = 1.0
     switch_without_prior: bool = False
     keep_prior_on_reject: bool = False
+    normals: str | None = None
+    normal_magnitude: float | None = None
 
     def free_inside(self, prior: priors.PriorParams, free) -> float:
         """Fraction of the ``(k, 3)`` free-space points ``free`` more than 5 mm inside the
@@ -128,6 +133,13 @@ def model_spec(model: str) -> ModelSpec:
       superquadric prior mean of ``"prior"``: the paper's kernel until the first prior fit
       (measured: before it, the short kernel on a constant prior has no inside and meshes to
       nothing), then the residual GP of ``"prior"``.
+    * ``"sensed"``: everything the tactile sensor reports, for objects one primitive does not
+      describe (thin walls, open cavities): the full sensed normal at every contact (gradient
+      rows ``10 n``, ``gradient_noise = 1``), free points 2, 5, 10, 15 and 20 cm out along it
+      (the probe's tip and shaft) labelled ``tanh(10 d)``, a Matern-5/2 ``l = 0.1``,
+      ``sigma_n = 0.1`` GP from the first contact, and the gated superquadric prior of
+      ``"prior"`` (refused where it fills seen free space: a bowl's cavity). 9 GP rows per
+      contact. Measured on the upright bowl (global, 4 m, 3 seeds): see the README.
     * ``"multiscale"`` (ours): the free-space rows and distance labels of ``"free"``; the paper's
       IMQ kernel (``l = 0.2``, ``sigma_n = 0.1``) until ``prior_min_contacts`` contacts, then
       the two-scale kernel :func:`jaxgpis.kernels.multiscale` (Matern-5/2 at ``l = 0.1`` plus an
@@ -150,6 +162,19 @@ def model_spec(model: str) -> ModelSpec:
         return ModelSpec(
             residual, paper, prior=True, free_offsets=FREE_OFFSETS, distance_labels=True
         )
+    if model == "sensed":
+        sensed = GPISParams(length_scale=0.1, noise=0.1, kernel="matern52", gradient_noise=1.0)
+        return ModelSpec(
+            sensed,
+            sensed,
+            prior=True,
+            free_offsets=SENSED_OFFSETS,
+            distance_labels=True,
+            prior_max_free_inside=0.02,
+            keep_prior_on_reject=True,
+            normals="gradient",
+            normal_magnitude=10.0,
+        )
     if model == "multiscale":
         return ModelSpec(
             GPISParams(length_scale=0.1, noise=0.1, kernel="multiscale"),
@@ -171,6 +196,8 @@ def model_params(model: str) -> GPISParams:
 
 #: free-space offsets (m) along the contact normal of the distance-valued models
 FREE_OFFSETS = (0.02, 0.05, 0.1)
+#: ... and of ``"sensed"``: the tip and 20 cm of the probe's shaft
+SENSED_OFFSETS = (0.02, 0.05, 0.1, 0.15, 0.2)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,6 +233,8 @@ class ExploreConfig:
             ``"tangent"`` (zero tangential derivatives, 2 extra GP rows per contact) or
             ``"gradient"`` (full gradient ``normal_magnitude * n``, 3 extra rows); see
             :func:`jaxgpis.add_normal`. The idealised sensor reads the true shape's normal.
+            A model that senses normals (``"sensed"``) records its own mode
+            (``ModelSpec.normals``) when this is left at ``"none"``.
         normal_magnitude: gradient length for ``normals="gradient"``.
         model: the surface model. ``"paper"``: the paper's GPIS (constant prior mean 1, IMQ
             ``l = 0.2``, ``sigma_n = 0.3``). ``"prior"``: a superquadric prior mean fitted to the
@@ -213,7 +242,9 @@ class ExploreConfig:
             travel, with a short-range GP (Matern-5/2, ``l = 0.1``, ``sigma_n = 0.1``) on the
             residual, so untouched regions extrapolate the object instead of bulging.
             ``"free"`` and ``"prior_free"``: distance-valued models with the probe's free space
-            along every contact normal. See :func:`model_spec`.
+            along every contact normal. ``"sensed"``: the sensed normals and 20 cm of the
+            probe's free shaft with the gated prior (thin walls, open cavities). See
+            :func:`model_spec`.
         prior_refit_distance: travel (m) between two prior fits (its own schedule: metric
             checkpoints never trigger one).
         prior_min_contacts: contacts before the first prior fit (about 1 m of sliding); until
@@ -297,6 +328,12 @@ class ExploreConfig:
         check_vector(self.start_offset, "ExploreConfig.start_offset")
         if self.model not in MODELS:
             raise ValueError(f"ExploreConfig.model must be one of {MODELS}, got {self.model!r}")
+        spec = model_spec(self.model)
+        # a model that senses normals records them unless the config asks for a mode itself
+        if spec.normals is not None and self.normals == "none":
+            object.__setattr__(self, "normals", spec.normals)
+            if spec.normal_magnitude is not None and self.normal_magnitude == 5.0:
+                object.__setattr__(self, "normal_magnitude", spec.normal_magnitude)
         if self.normals not in _NORMAL_MODES:
             raise ValueError(
                 f"ExploreConfig.normals must be one of {sorted(_NORMAL_MODES)}, got "
