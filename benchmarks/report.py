@@ -172,6 +172,58 @@ def shapes(res: dict) -> str:
     return out
 
 
+def shapes_fine(res: dict) -> str:
+    """Thin walls (``benchmarks/shapes.py --final-resolution``): per object and configuration,
+    Hausdorff at the last checkpoint on the usual metric meshes and the final model meshed
+    finer, with the finer grid's own floor."""
+    data = res["shapes_fine.json"]
+    st = data["settings"]
+    last = st["checkpoints_m"][-1]
+    by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
+    pairs = [tuple(c.split(":")) for c in st["configs"]]
+
+    def cell(s, fmt="{:.1f}"):
+        return med_range(s["median"], s["min"], s["max"], s["n"], fmt)
+
+    fine_res = None
+    head = ["object", "configuration", f"H % at {last:g} m ({st['mesh_resolution']} cells)"]
+    rows = []
+    for obj in st["objects"]:
+        for strat, model in pairs:
+            end, done = by.get((obj, strat, model, last)), by.get((obj, strat, model, None))
+            if end is None or done is None:
+                continue
+            fine_res = done.get("fine_resolution", fine_res)
+            rows.append(
+                [obj, f"{strat} + {model}", cell(end["hausdorff_pct"])]
+                + [
+                    cell(done["fine_hausdorff_pct"]) if "fine_hausdorff_pct" in done else "-",
+                    cell(done["fine_chamfer_pct"], "{:.2f}") if "fine_chamfer_pct" in done else "-",
+                    cell(done["fine_floor_pct"]) if "fine_floor_pct" in done else "-",
+                    cell(end["uncertainty"], "{:.2f}"),
+                    f"{done['seeds'] if 'seeds' in done else end['seeds']}",
+                    ", ".join(done.get("not_ok", [])) or "-",
+                ]
+            )
+    head += [
+        f"final H % ({fine_res} cells)",
+        f"final C % ({fine_res} cells)",
+        f"floor H % ({fine_res} cells)",
+        f"U at {last:g} m",
+        "seeds",
+        "runs not ok",
+    ]
+    missing = data.get("missing_runs", [])
+    what = (
+        f"{', '.join(st['objects'])} x {', '.join(st['configs'])}, up to {st['seeds']} seeds "
+        f"(the seeds column), {st['budget_m']:g} m, metric meshes at {st['mesh_resolution']} "
+        f"cells and the final model at {fine_res} cells, {st['hausdorff_samples']} surface "
+        f"samples, {st['dtype']}, {st['simulator']}; median [min, max]; "
+        f"{len(missing)} runs not run"
+    )
+    return table(head, rows) + "\n\n" + settings_line(data, "shapes_fine.json", what)
+
+
 def shape_claims(res: dict) -> str:
     """The paper's Fig. 3e/3f claims against the shape benchmark's medians: per object and
     sliding configuration, whether it is below both touch-probing baselines (random and active,
@@ -742,6 +794,7 @@ STREAMING_FILES = ("streaming.json", "streaming_box.json", "streaming_1m.json")
 SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "shapes": (("shapes.json",), shapes),
     "shape_claims": (("shapes.json",), shape_claims),
+    "shapes_fine": (("shapes_fine.json",), shapes_fine),
     "update_latency": (("update_latency.json",), update_latency),
     "update_scale": (("update_latency_scale.json",), update_scale),
     "extract_mesh": (("update_latency.json",), extract_mesh),

@@ -12,9 +12,9 @@ from jaxgpis.sim import kinematic as K
 TORUS = shapes.Torus(major_radius=0.2, minor_radius=0.05)
 
 
-@pytest.mark.parametrize("x64", [True, False], ids=["f64", "f32"])
-def test_a_ray_through_a_rings_hole_is_moved_onto_the_ring(x64):
-    with jax.enable_x64(x64):
+def test_a_ray_through_a_rings_hole_is_moved_onto_the_ring():
+    """In float32, what a user gets by default (the rule is dtype-free host code)."""
+    with jax.enable_x64(False):
         r = K.explore(
             TORUS, "greedy", budget=0.05, start_direction=(0.0, 0.0, -1.0), progress=False
         )
