@@ -86,9 +86,7 @@ def _optimise_the_hot_programs() -> None:
         return
     from jaxgpis.sim import kinematic
 
-    kinematic._fit_prior_jit = jax.jit(
-        kinematic._fit_prior_padded, compiler_options=XLA_DEFAULT_PIPELINE
-    )
+    kinematic.prior_fit = jax.jit(kinematic.fit_prior_padded, compiler_options=XLA_DEFAULT_PIPELINE)
 
 
 _optimise_the_hot_programs()

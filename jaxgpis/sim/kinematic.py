@@ -262,7 +262,7 @@ class Run:
         Xp, mask = _padded(X, 512)
         Fp, fmask = _padded(F, 1024)
         dtype = self.state.dtype
-        prior = _fit_prior_jit(
+        prior = prior_fit(
             jnp.asarray(Xp, dtype), jnp.asarray(mask), jnp.asarray(Fp, dtype), jnp.asarray(fmask)
         )
         spec = cfg.spec
@@ -501,11 +501,14 @@ def _padded(X: np.ndarray, minimum: int = 64) -> tuple[np.ndarray, np.ndarray]:
     return out, np.arange(cap) < n
 
 
-def _fit_prior_padded(X, mask, F, free_mask) -> priors.PriorParams:
+def fit_prior_padded(X, mask, F, free_mask) -> priors.PriorParams:
+    """The simulator's prior fit: :func:`jaxgpis.priors.fit_prior` of padded contacts ``X``
+    and free points ``F`` with their validity masks (one program per padded size);
+    :data:`prior_fit` is its jitted form, which the runs call."""
     return priors.fit_prior(X, mask, F, free_mask)
 
 
-_fit_prior_jit = jax.jit(_fit_prior_padded)
+prior_fit = jax.jit(fit_prior_padded)
 _set_prior_jit = jax.jit(lambda state, prior: gpis.set_prior(state, prior))
 _HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
 _approach_jit = jax.jit(
