@@ -10,6 +10,7 @@ import pytest
 from jaxgpis import gpis, priors, shapes
 from jaxgpis.sim import ideal
 from jaxgpis.sim import kinematic as K
+from tests.test_gradient_obs import imq_joint
 
 SPHERE = shapes.Sphere(radius=0.15)
 FAST = dict(checkpoint=1.0, mesh_resolution=16, plan_resolution=16, hausdorff_samples=300)
@@ -226,19 +227,21 @@ def matern52_joint(A, CA, B, CB, l=0.1):
 def test_sensed_model_records_normals_and_the_shaft_and_matches_a_dense_reference():
     """The "sensed" model: its config senses the full normal (gradient 10 n, 3 rows) unless a
     mode is asked for, 9 rows per contact; a run's rows are, per contact, the value row, the
-    true normal times 10 and free points 2-20 cm out along it labelled tanh(10 d); the
-    posterior mean is the dense joint solve (values and gradients, Matern-5/2 written out,
-    noise 0.1 on values and 1 on gradient components)."""
+    true normal times 10 and free points 2-20 cm out along it labelled tanh(10 d). Before the
+    switch the posterior mean is the paper's IMQ GP on those rows (gradient noise 1), after it
+    the Matern-5/2 one: both against dense joint (value + gradient) solves written out."""
     cfg = K.ExploreConfig(model="sensed")
     assert (cfg.normals, cfg.normal_magnitude, cfg.rows_per_contact) == ("gradient", 10.0, 9)
     assert K.ExploreConfig(model="sensed", normals="tangent").normals == "tangent"
     assert K.ExploreConfig(model="free").normals == "none"  # the others keep the paper's
+    spec = K.model_spec("sensed")
+    assert spec.switch_without_prior and not spec.keep_prior_on_reject
     res = K.explore(SPHERE, "greedy", budget=0.15, key=0, model="sensed", **FAST)
     st = res.state
     n = int(st.n)
     X, y, C = (np.asarray(a[:n], float) for a in (st.X, st.y, st.coef))
     assert res.status == "ok"
-    assert st.prior is None or float(st.prior.weight) == 0  # 15 cm: before the first prior fit
+    assert st.prior is None and st.params.kernel == "imq"  # 15 cm: before the first prior fit
     value = (C[:, 0] == 1) & np.all(C[:, 1:] == 0, axis=1)
     contacts = np.flatnonzero(value & (y == 0))
     assert len(contacts) > 5
@@ -252,11 +255,21 @@ def test_sensed_model_records_normals_and_the_shaft_and_matches_a_dense_referenc
             np.testing.assert_allclose(X[i + 4 + k], X[i] + d * nrm, atol=1e-9)
             assert y[i + 4 + k] == pytest.approx(np.tanh(10 * d), rel=1e-12)
     assert n == contacts[0] + 9 * len(contacts)
-    noise = np.where(value, 0.1**2, 1.0**2)
-    G = matern52_joint(X, C, X, C) + np.diag(noise)
-    m = C[:, 0] * 1.0  # the constant prior mean 1 enters the value rows only
     Q = np.array([[0.0, 0.0, 0.0], [0.1, 0.05, -0.1], [-0.2, 0.1, 0.0], [0.16, 0.0, 0.02]])
     CQ = np.tile([1.0, 0, 0, 0], (len(Q), 1))
-    ref = 1.0 + matern52_joint(Q, CQ, X, C) @ np.linalg.solve(G, y - m)
+    m = C[:, 0] * 1.0  # the constant prior mean 1 enters the value rows only
+    # before the switch: the paper's IMQ (l = 0.2, sigma_n = 0.3), gradient noise 1
+    K_imq = np.array(
+        [[C[a] @ imq_joint(X[a], X[b], 0.2) @ C[b] for b in range(n)] for a in range(n)]
+    )
+    G = K_imq + np.diag(np.where(value, 0.3**2, 1.0))
+    kq = np.array([[imq_joint(q, X[b], 0.2)[0] @ C[b] for b in range(n)] for q in Q])
+    ref = 1.0 + kq @ np.linalg.solve(G, y - m)
     got = np.asarray(jax.vmap(gpis.mean, (None, 0))(st, jnp.asarray(Q)))
+    np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-9)
+    # after it: the same rows refactorised in the Matern-5/2 GP (l = 0.1, sigma_n = 0.1)
+    after = gpis.fit(spec.params, jnp.asarray(X), jnp.asarray(y), 512, coef=jnp.asarray(C))
+    G = matern52_joint(X, C, X, C) + np.diag(np.where(value, 0.1**2, 1.0))
+    ref = 1.0 + matern52_joint(Q, CQ, X, C) @ np.linalg.solve(G, y - m)
+    got = np.asarray(jax.vmap(gpis.mean, (None, 0))(after, jnp.asarray(Q)))
     np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-9)

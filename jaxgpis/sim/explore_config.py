@@ -136,10 +136,13 @@ def model_spec(model: str) -> ModelSpec:
     * ``"sensed"``: everything the tactile sensor reports, for objects one primitive does not
       describe (thin walls, open cavities): the full sensed normal at every contact (gradient
       rows ``10 n``, ``gradient_noise = 1``), free points 2, 5, 10, 15 and 20 cm out along it
-      (the probe's tip and shaft) labelled ``tanh(10 d)``, a Matern-5/2 ``l = 0.1``,
-      ``sigma_n = 0.1`` GP from the first contact, and the gated superquadric prior of
-      ``"prior"`` (refused where it fills seen free space: a bowl's cavity). 9 GP rows per
-      contact. Measured on the upright bowl (global, 4 m, 3 seeds): see the README.
+      (the probe's tip and shaft) labelled ``tanh(10 d)``; the paper's kernel (with
+      ``gradient_noise = 1``) until ``prior_min_contacts``, whose long reach makes the
+      strategies explore the whole object, then a Matern-5/2 ``l = 0.1``, ``sigma_n = 0.1`` GP
+      with the gated superquadric prior of ``"prior"``, refused where it fills seen free space
+      (a bowl's cavity) -- and dropped again when a later fit is refused (measured: a kept
+      prior filled the bowl on one seed). 9 GP rows per contact. Measured on the upright bowl
+      and the box (global, 4 m, 3 seeds): see the README.
     * ``"multiscale"`` (ours): the free-space rows and distance labels of ``"free"``; the paper's
       IMQ kernel (``l = 0.2``, ``sigma_n = 0.1``) until ``prior_min_contacts`` contacts, then
       the two-scale kernel :func:`jaxgpis.kernels.multiscale` (Matern-5/2 at ``l = 0.1`` plus an
@@ -163,15 +166,14 @@ def model_spec(model: str) -> ModelSpec:
             residual, paper, prior=True, free_offsets=FREE_OFFSETS, distance_labels=True
         )
     if model == "sensed":
-        sensed = GPISParams(length_scale=0.1, noise=0.1, kernel="matern52", gradient_noise=1.0)
         return ModelSpec(
-            sensed,
-            sensed,
+            GPISParams(length_scale=0.1, noise=0.1, kernel="matern52", gradient_noise=1.0),
+            GPISParams(gradient_noise=1.0),
             prior=True,
             free_offsets=SENSED_OFFSETS,
             distance_labels=True,
             prior_max_free_inside=0.02,
-            keep_prior_on_reject=True,
+            switch_without_prior=True,
             normals="gradient",
             normal_magnitude=10.0,
         )
