@@ -200,6 +200,8 @@ def model_params(model: str) -> GPISParams:
 FREE_OFFSETS = (0.02, 0.05, 0.1)
 #: ... and of ``"sensed"``: the tip and 20 cm of the probe's shaft
 SENSED_OFFSETS = (0.02, 0.05, 0.1, 0.15, 0.2)
+#: ``ExploreConfig.normal_magnitude``'s default (a model's own replaces it only when left so)
+NORMAL_MAGNITUDE = 5.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -281,7 +283,7 @@ class ExploreConfig:
     hausdorff_samples: int = 4000
     margin: float = 0.2
     normals: str = "none"
-    normal_magnitude: float = 5.0
+    normal_magnitude: float = NORMAL_MAGNITUDE
     model: str = "paper"
     prior_refit_distance: float = 0.25
     prior_min_contacts: int = 100
@@ -334,7 +336,7 @@ class ExploreConfig:
         # a model that senses normals records them unless the config asks for a mode itself
         if spec.normals is not None and self.normals == "none":
             object.__setattr__(self, "normals", spec.normals)
-            if spec.normal_magnitude is not None and self.normal_magnitude == 5.0:
+            if spec.normal_magnitude is not None and self.normal_magnitude == NORMAL_MAGNITUDE:
                 object.__setattr__(self, "normal_magnitude", spec.normal_magnitude)
         if self.normals not in _NORMAL_MODES:
             raise ValueError(

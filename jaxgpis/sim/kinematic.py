@@ -325,22 +325,21 @@ class Run:
     def approach(self):
         """Move along the start direction until the first contact; record free space on the way.
 
-        The ray passes through the centre of the object's bounds (plus ``start_offset``). Where
-        that misses the object (a banana or a ring seen edge-on: the centre of the bounds is
-        outside it), the probe, having recorded the free space it went through, approaches
-        again along the same direction through a point just inside the object nearest that
-        centre; ``None`` only when that misses too.
+        The ray passes through the centre of the object's bounds plus ``start_offset``. Where
+        that misses the object (a banana, or a ring along its axis: the centre is outside it),
+        the probe, having recorded the free space it went through, approaches again along the
+        same direction through a point just inside the object nearest the centre, shifted by
+        the same ``start_offset``; ``None`` when that misses too (an offset that aims beside
+        the object).
         """
         contact = self._approach(self.cfg.start_offset)
         if contact is not None:
             return contact
-        aim = _inside_point_near(self.shape, self.bounds_centre(), self.state.dtype)
+        centre = np.asarray(self.shape.bounds(margin=self.cfg.margin)).mean(0)
+        aim = _inside_point_near(self.shape, centre, self.state.dtype)
         if aim is None:
             return None
-        return self._approach(aim - self.bounds_centre() + np.asarray(self.cfg.start_offset))
-
-    def bounds_centre(self) -> np.ndarray:
-        return np.asarray(self.shape.bounds(margin=self.cfg.margin)).mean(0)
+        return self._approach(aim - centre + np.asarray(self.cfg.start_offset))
 
     def _approach(self, offset):
         cfg, shape = self.cfg, self.shape
