@@ -273,3 +273,24 @@ def test_donated_add_and_remove_do_not_copy_the_factor():
         header = hlo.splitlines()[0]
         assert re.search(r"\{2\}: \(2, \{\}, may-alias\)", header), (name, header[:300])
         assert "jaxgpis_" in hlo, name  # the native kernels, not XLA's full-buffer solve
+
+
+@pytest.mark.skipif(not NATIVE, reason="no native kernels to build")
+def test_caches_off_does_not_build_into_the_working_directory(tmp_path):
+    """``JAXGPIS_CACHE_DIR=off`` (the suite's setting: no data caches) must not be taken as a
+    folder name: the kernels were once built into ``./off`` of the working directory."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import jax.numpy as jnp; from jaxgpis.gpis import triangular as t; "
+        "print(t.backend(), float(t.solve_lower(jnp.eye(4), jnp.ones(4), 4)[0]))"
+    )
+    env = {**os.environ, "JAXGPIS_CACHE_DIR": "off", "JAX_PLATFORMS": "cpu"}
+    p = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.split() == ["native", "1.0"]
+    assert not (tmp_path / "off").exists()

@@ -3,7 +3,8 @@
 The kernels are one C11 file beside this module (``_triangular.c``) written against the C ABI of
 the XLA FFI (``xla/ffi/api/c_api.h``, shipped with jaxlib: ``jax.ffi.include_dir()``). On first
 use it is compiled with the system C compiler (``$CC`` or ``cc``) into a cache folder
-(``$JAXGPIS_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxgpis``, else ``~/.cache/jaxgpis``), under a
+(``$JAXGPIS_CACHE_DIR`` unless it says the caches are off -- ``0``, ``off``, ``none`` -- else
+``$XDG_CACHE_HOME/jaxgpis``, else ``~/.cache/jaxgpis``), under a
 name keyed by the source, the compiler, the flags and the jaxlib version, so a later process
 loads it in milliseconds. The library is written to a temporary file and renamed into place, so
 concurrent processes (pytest-xdist workers) never load a half-written one.
@@ -54,7 +55,10 @@ def _mode() -> str:
 
 def _cache_dir() -> Path:
     explicit = os.environ.get("JAXGPIS_CACHE_DIR")
-    if explicit:
+    # "", "0", "off", "none" turn the data caches off (jaxgpis.shapes.mesh_grid.cache_dir); the
+    # compiled kernels still need a home, so they go to the default one (before, "off" was
+    # taken as a folder name relative to the working directory)
+    if explicit and explicit.strip().lower() not in ("0", "off", "none"):
         return Path(explicit)
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "jaxgpis"
