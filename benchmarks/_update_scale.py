@@ -8,15 +8,16 @@ sphere, it times (each a median over ``repeats`` >= 20 calls, compile time apart
   one right-hand side (the issue's floor), and BLAS ``?trsv`` itself (information);
 * ``remove``: chains of donated jitted removes of the oldest (index 0, the whole trailing block
   is updated) and of the newest observation, from n;
-* the GP update plus the greedy direction (eq. 28) at the new contact, one donated jitted step
-  (``add`` then :func:`jaxgpis.strategies.greedy_direction` with the default variance
-  acquisition), and the greedy direction alone through the generic autodiff path (three solves)
-  for comparison;
+* the GP update plus the greedy direction (eq. 28) at the new contact, one donated jitted step:
+  fused (:func:`jaxgpis.strategies.add_and_greedy`: the add and the jets at the new point from
+  one solve -- the target's number) and apart (``add`` then
+  :func:`jaxgpis.strategies.greedy_direction`, two passes over the factor); the greedy
+  direction alone, and through the generic autodiff path (three solves), for comparison;
 * ``add`` at n = 512 in a buffer of 8192: the cost follows n, not the capacity.
 
 The compiled HLO of the donated add, remove and step is searched for a copy or transpose of the
 (cap, cap) factor. Targets (the issue's): add <= 2x the SciPy floor, float32 add no slower than
-float64, update + greedy >= 100 Hz at n = 5000, remove <= 3x add.
+float64, update + greedy (fused) >= 100 Hz at n = 5000, remove <= 3x add.
 """
 
 from __future__ import annotations
@@ -82,6 +83,7 @@ class Scale:
         self.add = jax.jit(gp.add, donate_argnums=0)
         self.remove = jax.jit(gp.remove, donate_argnums=0)
         self.step = jax.jit(_step, donate_argnums=0)
+        self.fused = jax.jit(strategies.add_and_greedy, donate_argnums=0)
         self.greedy = jax.jit(strategies.greedy_direction)
         self.generic = jax.jit(_generic_greedy)
 
@@ -142,25 +144,37 @@ class Scale:
                 "hlo_alias": hlo_aliased_params(hlo),
             }
         # back to about n: the remove chains took 2 (R + 2) observations, add R + 2 back
-        b.progress(f"{tag}: add + greedy direction x{R} chained (donated)")
-        lo, co, compiled = compile_seconds(self.step, state, *xs[R + 2])
-        hlo = compiled.as_text()
-        del compiled
-        state, _ = block(self.step(state, *xs[R + 2]))
-        state, _ = block(self.step(state, *xs[R + 3]))
-        times, dirs = [], []
-        for k in range(R):
-            t0 = time.perf_counter()
-            state, d = block(self.step(state, *xs[R + 4 + k]))
-            times.append(time.perf_counter() - t0)
-            dirs.append(float(jnp.linalg.norm(d)))
-        out["add_greedy"] = {
-            "timing": Timing.of(times),
-            "n_range": [int(state.n) - R, int(state.n) - 1],
-            "compile_s": lo + co,
-            "direction_norm_median": float(np.median(dirs)),
-            "hlo_factor_copies": hlo_big_copies(hlo, (cap, cap)),
-        }
+        # apart, then fused, on the same points: each chain adds R + 2 observations and the
+        # fused one removes them again first, so both run at the same n
+        for label, fn in (("add_greedy", self.step), ("add_greedy_fused", self.fused)):
+            b.progress(f"{tag}: {label.replace('_', ' ')} x{R} chained (donated)")
+            n0 = int(state.n)
+            lo, co, compiled = compile_seconds(fn, state, *xs[R + 2])
+            hlo = compiled.as_text()
+            del compiled
+            state, _ = block(fn(state, *xs[R + 2]))
+            state, _ = block(fn(state, *xs[R + 3]))
+            times, dirs = [], []
+            for k in range(R):
+                t0 = time.perf_counter()
+                state, d = block(fn(state, *xs[R + 4 + k]))
+                times.append(time.perf_counter() - t0)
+                dirs.append(np.asarray(d))
+            out[label] = {
+                "timing": Timing.of(times),
+                "n_range": [int(state.n) - R, int(state.n) - 1],
+                "compile_s": lo + co,
+                "direction_norm_median": float(np.median(np.linalg.norm(dirs, axis=1))),
+                "hlo_factor_copies": hlo_big_copies(hlo, (cap, cap)),
+            }
+            out[label]["_dirs"] = dirs
+            while int(state.n) > n0:  # back to where the chain started (newest first)
+                state = block(self.remove(state, jnp.int32(int(state.n) - 1)))
+        # the same steps, the same directions (up to rounding): the fused step is the same thing
+        apart, fused = out["add_greedy"].pop("_dirs"), out["add_greedy_fused"].pop("_dirs")
+        out["add_greedy_fused"]["max_direction_difference"] = float(
+            np.max(np.abs(np.asarray(apart) - np.asarray(fused)))
+        )
         x = xs[0][0]
         for label, fn in (("greedy", self.greedy), ("greedy_autodiff", self.generic)):
             b.progress(f"{tag}: {label} alone")
@@ -228,13 +242,14 @@ def report(res: dict) -> dict:
                 "rm[n-1]": fmt_seconds(_t(e["remove_newest"])),
                 "rm[0]/add": f"{_t(e['remove_oldest']) / add:.2f}x",
                 "add+greedy": fmt_seconds(_t(e["add_greedy"])),
-                "Hz": f"{1 / _t(e['add_greedy']):.0f}",
+                "fused": fmt_seconds(_t(e["add_greedy_fused"])),
+                "Hz (fused)": f"{1 / _t(e['add_greedy_fused']):.0f}",
                 "greedy": fmt_seconds(_t(e["greedy"])),
                 "greedy autodiff": fmt_seconds(_t(e["greedy_autodiff"])),
                 "compile add": fmt_seconds(e["add"]["compile_s"]),
                 "(cap,cap) copies add/rm/step": "/".join(
                     str(len(e[k]["hlo_factor_copies"]))
-                    for k in ("add", "remove_oldest", "add_greedy")
+                    for k in ("add", "remove_oldest", "add_greedy_fused")
                 ),
             }
         )
@@ -280,9 +295,15 @@ def report(res: dict) -> dict:
             ok = "PASS" if r <= TARGETS["remove_vs_add"] else "MISS"
             target(f"remove(0) / add, n={n}", dtype, r, f"{r:.2f}x", "<= 3x", ok)
         n = max(e["n"] for e in res["entries"])
-        hz = 1 / _t(by[(n, dtype)]["add_greedy"])
+        hz = 1 / _t(by[(n, dtype)]["add_greedy_fused"])
         ok = "PASS" if hz >= TARGETS["step_hz"] else "MISS"
         target(f"add + greedy direction, n={n}", dtype, hz, f"{hz:.0f} Hz", ">= 100 Hz", ok)
+        hz = 1 / _t(by[(n, dtype)]["add_greedy"])
+        target(f"(apart: add, then greedy), n={n}", dtype, hz, f"{hz:.0f} Hz", "-", "info")
+        # the floor of one pass: BLAS trsv, the add's own floor
+        hz = 1 / _t(by[(n, dtype)]["blas_trsv"])
+        label = f"(one trsv: the floor of any update), n={n}"
+        target(label, dtype, hz, f"{hz:.0f} Hz", "-", "info")
     for n in sorted({e["n"] for e in res["entries"]}):
         r = _t(by[(n, "float32")]["add"]) / _t(by[(n, "float64")]["add"])
         ok = "PASS" if r <= 1.0 else "MISS"

@@ -558,16 +558,20 @@ def update_scale(res: dict) -> str:
     sc = data["results"]["scale"]
     med = lambda e, k: e[k]["timing"]["median"]  # noqa: E731
     head = ["dtype", "n", "capacity", "add", "SciPy solve (floor)", "add / floor"]
-    head += ["remove(0)", "remove(0) / add", "add + greedy step", "Hz", "factor copies"]
+    head += ["remove(0)", "remove(0) / add", "add, then greedy step", "fused", "Hz (fused)"]
+    head += ["factor copies"]
     rows = []
     for e in sc["entries"]:
         add, floor, rm = med(e, "add"), med(e, "scipy_solve"), med(e, "remove_oldest")
         step = med(e, "add_greedy")
+        # results from before the fused step (strategies.add_and_greedy) have none
+        fused = med(e, "add_greedy_fused") if "add_greedy_fused" in e else None
         copies = sum(len(e[k].get("hlo_factor_copies", [])) for k in ("add", "remove_oldest"))
         rows.append(
             [e["dtype"], str(e["n"]), str(e["capacity"]), seconds(add), seconds(floor)]
             + [f"{add / floor:.2f}x", seconds(rm), f"{rm / add:.2f}x", seconds(step)]
-            + [f"{1 / step:.0f}", str(copies)]
+            + ([seconds(fused), f"{1 / fused:.0f}"] if fused else ["-", f"{1 / step:.0f}"])
+            + [str(copies)]
         )
     big = "; ".join(
         f"n = {b['n']} at capacity {b['capacity']}: {seconds(med(b, 'add'))} ({b['dtype']})"
@@ -579,8 +583,9 @@ def update_scale(res: dict) -> str:
     )
     what = (
         f"median of {sc['entries'][0]['repeats']} chained donated calls per cell, compile apart, "
-        f"solves backend `{sc['backend']}`; factor copies: (cap, cap) copies in the compiled "
-        "HLO of add and remove"
+        f"solves backend `{sc['backend']}`; fused: `strategies.add_and_greedy` (the add and the "
+        "jets at the new contact from one solve); factor copies: (cap, cap) copies in the "
+        "compiled HLO of add and remove"
     )
     out = table(head, rows) + f"\n\n`add` in an oversized buffer: {big}.\n"
     out += f"Targets: {targets}.\n\n"

@@ -27,7 +27,8 @@ Modules: :mod:`~jaxgpis.gpis.types` (status, errors, parameters, state),
 (construction, the batch factorisation, buffers), :mod:`~jaxgpis.gpis.update` (add, add_many,
 remove, set_prior), :mod:`~jaxgpis.gpis.observations` (gradient and normal rows),
 :mod:`~jaxgpis.gpis.predict` (mean, variance, gradients, normals), :mod:`~jaxgpis.gpis.jets`
-(all of them at one point from one solve), :mod:`~jaxgpis.gpis.triangular` (the solves) and
+(all of them at one point from one solve; :func:`add_with_jets`: an add and the jets at the new
+point from one solve), :mod:`~jaxgpis.gpis.triangular` (the solves) and
 :mod:`~jaxgpis.gpis.streaming` (dense streams: a grid of fixed-capacity cells, bounded memory).
 """
 
@@ -50,7 +51,7 @@ from jaxgpis.gpis.factor import (
     value_coef,
     weights,
 )
-from jaxgpis.gpis.jets import PointJets, point_jets
+from jaxgpis.gpis.jets import PointJets, add_with_jets, point_jets
 from jaxgpis.gpis.observations import (
     add_gradient,
     add_normal,
@@ -113,6 +114,7 @@ __all__ = [
     "add",
     "add_gradient",
     "add_many",
+    "add_with_jets",
     "add_normal",
     "add_observations",
     "append_block",

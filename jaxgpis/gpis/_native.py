@@ -40,7 +40,7 @@ TARGETS = {
     "solve_upper": "jaxgpis_solve_upper",
     "chol_delete": "jaxgpis_chol_delete",
 }
-_FLAGS = ["-O2", "-std=c11", "-shared", "-fPIC", "-Wno-psabi"]
+_FLAGS = ["-O2", "-std=c11", "-ffp-contract=fast", "-shared", "-fPIC", "-Wno-psabi"]
 
 _lock = threading.Lock()
 _state: dict = {"lib": None, "error": None, "tried": False}
@@ -92,8 +92,9 @@ def _build() -> ctypes.CDLL:
     folder = _cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
     errors = []
-    # target_clones (AVX-512 / AVX2 variants picked at load time) first; plain C if refused
-    for extra in ([], ["-DJAXGPIS_NO_CLONES"]):
+    # target_clones (an x86-64-v3 variant picked at load time) first, the same as 'haswell' for
+    # older compilers, plain C if both are refused
+    for extra in ([], ["-DJAXGPIS_CLONES_HASWELL"], ["-DJAXGPIS_NO_CLONES"]):
         key = hashlib.sha256(
             b"\0".join(
                 [src, cc.encode(), " ".join(_FLAGS + extra).encode(), jaxlib.__version__.encode()]

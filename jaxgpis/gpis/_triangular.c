@@ -9,8 +9,9 @@
  * solve costs O(n^2) whatever the capacity. Right-hand sides X are row-major (rows, m); rows
  * >= n are left as they are (the identity padding of the factor).
  *
- * Kernels (GCC/Clang vector extensions, 32-byte vectors; AVX2+FMA and baseline clones picked at
- * load time on x86-64): forward substitution column-oriented, 4 columns of L per sweep, with the
+ * Kernels (GCC/Clang vector extensions, 32-byte vectors; an x86-64-v3 (AVX2 + FMA) and a
+ * baseline clone picked at load time on x86-64; built with -ffp-contract=fast, as -std=c11
+ * otherwise leaves every a * b + c unfused): forward substitution column-oriented, 4 columns of L per sweep, with the
  * loads of L shared by up to 16 right-hand sides (so one pass over L serves them all; BLAS trsv
  * reads L once per right-hand side, and OpenBLAS trsm with few right-hand sides runs at half the
  * bandwidth); back substitution as 4 dot products with contiguous columns of L per step, one
@@ -25,7 +26,11 @@
 #include "xla/ffi/api/c_api.h"
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__)) && !defined(JAXGPIS_NO_CLONES)
-#define CLONES __attribute__((target_clones("avx2,fma", "default")))
+#if defined(JAXGPIS_CLONES_HASWELL) /* compilers that do not know x86-64-v3 (GCC < 11) */
+#define CLONES __attribute__((target_clones("arch=haswell", "default")))
+#else
+#define CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#endif
 #else
 #define CLONES
 #endif

@@ -45,7 +45,7 @@ from jaxgpis.kernels import functional_covariance
 from jaxgpis.numerics import is_concrete
 from jaxgpis.priors import PriorParams
 
-__all__ = ["add", "add_many", "append_block", "remove", "set_prior"]
+__all__ = ["add", "add_many", "add_row", "append_block", "remove", "set_prior"]
 
 
 def _finish(old: GPISState, new: GPISState, status: jax.Array) -> GPISState:
@@ -85,12 +85,21 @@ def add(state: GPISState, x, y) -> GPISState:
 
 
 def _add_impl(state: GPISState, x, y) -> GPISState:
+    x = x.astype(state.dtype)
+    l = forward_solve(state, kappa(state, x))  # noqa: E741  (the new row of L)
+    return add_row(state, x, y, l)
+
+
+def add_row(state: GPISState, x, y, l) -> GPISState:  # noqa: E741
+    """Traced :func:`add` given the new row ``l = L^{-1} kappa(x)`` of the factor (``(cap,)``,
+    zero in the padding), e.g. from a multi-column solve that also serves a prediction at ``x``
+    (:func:`jaxgpis.gpis.add_with_jets`). No eager validation; never raises."""
     dtype = state.dtype
     x = x.astype(dtype)
     y = y.astype(dtype)
+    l = l.astype(dtype)  # noqa: E741
     p = state.params
     cap, n = state.capacity, state.n
-    l = forward_solve(state, kappa(state, x))  # noqa: E741  (the new row of L)
     kxx = p.kernel_fn(x, x, p.length_scale) + p.noise**2
     d2 = kxx - jnp.dot(l, l)
     full = n >= cap

@@ -1,6 +1,7 @@
 """Exploration strategies (paper sec. VI): pure functions of the GPIS state (and a mesh).
 
-* :func:`greedy_direction` -- the projected-gradient step of eq. 28;
+* :func:`greedy_direction` -- the projected-gradient step of eq. 28 (:func:`add_and_greedy`: an
+  update and the step from the new contact in one pass over the factor);
 * :func:`global_path` -- the receding-horizon geodesic of eq. 29 (Dijkstra on the mesh);
 * :mod:`jaxgpis.strategies.policies` -- every strategy as a policy (Observation -> Plan):
   ``Greedy``, ``GlobalPolicy``, ``GreedyGlobal`` (ours), and the touch-probing baselines
@@ -17,7 +18,12 @@ from jaxgpis.strategies.global_path import (
     mesh_edges,
     truncate_path,
 )
-from jaxgpis.strategies.greedy import greedy_direction, projected_gradient, tangent_projector
+from jaxgpis.strategies.greedy import (
+    add_and_greedy,
+    greedy_direction,
+    projected_gradient,
+    tangent_projector,
+)
 from jaxgpis.strategies.policies import (
     ActiveProbe,
     GlobalMemory,
@@ -49,6 +55,7 @@ __all__ = [
     "path_reference",
     "GlobalPath",
     "acquisition_values",
+    "add_and_greedy",
     "contact_points",
     "coverage_path",
     "edge_weights",

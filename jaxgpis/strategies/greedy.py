@@ -61,6 +61,34 @@ def greedy_direction(
         ``(3,)`` step; zeros if both the projected gradient and the fallback vanish.
     """
     g, n = _gradient_and_normal(state, x, acquisition)
+    return _direction(g, n, alpha, fallback, rel_tol, normal)
+
+
+def add_and_greedy(
+    state: GPISState,
+    x: jax.Array,
+    y,
+    alpha: float = 0.04,
+    fallback: jax.Array | None = None,
+    rel_tol: float = 1e-3,
+    normal: jax.Array | None = None,
+) -> tuple[GPISState, jax.Array]:
+    """Add the observation ``(x, y)`` and take the greedy step (eq. 28, variance acquisition)
+    from ``x`` on the updated model: ``(state, d*)`` with one pass over the factor.
+
+    Equal, up to rounding, to ``s = gpis.add(state, x, y)`` followed by
+    ``greedy_direction(s, x, alpha=alpha, ...)`` -- the robot's update loop (add the contact it
+    is at, steer from it) -- but the add and the jets at ``x`` share one multi-column solve
+    (:func:`jaxgpis.gpis.add_with_jets`), half the memory traffic of the two calls at large
+    ``n``. A rejected observation leaves the state unchanged but for its status (as
+    :func:`jaxgpis.gpis.add`) and the step is that of the unchanged model. Arguments after
+    ``y`` are :func:`greedy_direction`'s. Jit it with the state donated.
+    """
+    state, j = gpis.add_with_jets(state, x, y)
+    return state, _direction(j.variance_grad, j.normal, alpha, fallback, rel_tol, normal)
+
+
+def _direction(g, n, alpha, fallback, rel_tol, normal) -> jax.Array:
     n = n if normal is None else normal
     P = tangent_projector(n)
     pg = P @ g
