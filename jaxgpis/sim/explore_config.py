@@ -396,7 +396,9 @@ class ExploreResult:
             ``"no_contact"``, or ``"no_surface"`` (the run went its way but its final model
             has no zero level set in the bounds: nothing to mesh, the metrics are NaN; seen
             with the paper's model after a few touches of a thin object, whose free-space
-            rays lift the mean above zero everywhere).
+            rays lift the mean above zero everywhere), or ``"full"`` (the model reached
+            ``MAX_ROWS`` rows before the budget was spent, so later samples were not recorded;
+            below that the buffers grow, ``Run.ensure_room``).
         travel: ``(K,)`` travel (m) at the checkpoints (0 = first contact).
         n_points: ``(K,)`` data points in the model.
         uncertainty: ``(K,)`` uncertainty measure (eq. 8).

@@ -217,6 +217,7 @@ class Run:
         self.touches: list[np.ndarray] = []
         self.next_refit = 0.0 if cfg.spec.prior else math.inf
         self.switched = False  # whether the model has switched to its GP (ModelSpec.params)
+        self.full = False  # the buffers reached MAX_ROWS: later samples were not recorded
         # the last plan went (almost) nowhere: blocked steps are retaken in the sensed tangent
         # plane (ideal.slide_step) until a plan makes progress again
         self.escape = False
@@ -226,6 +227,7 @@ class Run:
     def add_points(self, X, y, free: bool = True):
         """Add samples; a contact (``y = 0``) is observed by the sensor (its normal and, with
         ``free``, the model's free space along it: :func:`jaxgpis.sim.ideal.observe_contact`)."""
+        self.ensure_room(len(np.asarray(y).reshape(-1)) * self.cfg.rows_per_contact)
         X = jnp.asarray(np.asarray(X), self.state.dtype)
         y = jnp.asarray(np.asarray(y), self.state.dtype)
         cfg = self.cfg
@@ -241,6 +243,25 @@ class Run:
                 self.state = s
             else:
                 self.state = self.state._replace(n_rejected=s.n_rejected)
+
+    def ensure_room(self, rows: int) -> None:
+        """Grow the model's buffers (by 1.5x, up to :data:`MAX_ROWS`) so that ``rows`` more
+        rows fit. The capacity a run starts with is an estimate (``ideal.run_capacity``); a
+        run that samples more densely (a model with many rows per contact on an object with
+        many short path segments: measured on the cracker box with ``"sensed"``, which filled
+        its 5,120 rows before 4 m and then learned nothing more) grows instead. Where even
+        :data:`MAX_ROWS` is too few, ``self.full`` is set and the run ends ``"full"``."""
+        need = int(self.state.n) + int(rows)
+        if need <= self.capacity:
+            return
+        if self.capacity >= MAX_ROWS:
+            self.full = True
+            return
+        target = min(max(need, int(self.capacity * 1.5)), MAX_ROWS)
+        self.state = gpis.ensure_capacity(self.state, target, growth=1.0)
+        self.capacity = int(self.state.capacity)
+        if need > self.capacity:
+            self.full = True
 
     def refit_prior(self, travel: float) -> None:
         """Fit the superquadric prior to the contacts so far (model ``"prior"``) and swap it
@@ -416,6 +437,8 @@ class Run:
         # the carry continues exactly from chunk to chunk
         while steps > 0:
             limit = min(steps, SLIDE_CHUNK)
+            self.ensure_room(limit * cfg.rows_per_contact)
+            slide = slide._replace(state=self.state)
             slide, buf, count = run(slide, *args, max_steps=SLIDE_CHUNK, limit=jnp.int32(limit))
             self.state = slide.state
             self.log(np.asarray(buf)[: int(count)], True)  # host slice: no compile per count
@@ -647,6 +670,13 @@ def explore(
     rec = Recorder(run)
     rec.record(0.0)
     status = drive(run, rec, policy, p)
+    if status == "ok" and run.full:
+        return run.result(
+            rec,
+            "full",
+            f"the model reached {MAX_ROWS} rows (MAX_ROWS) before the budget was spent: later "
+            "samples were not recorded; lower budget or raise spacing",
+        )
     if status == "ok" and (rec.mesh is None or rec.mesh.is_empty):
         return run.result(
             rec,
