@@ -36,7 +36,7 @@ ROOT = HERE.parent
 RESULTS = HERE / "results"
 README = ROOT / "README.md"
 MARKER = re.compile(
-    r"(<!-- report\.py:begin (?P<name>[a-z_]+) -->\n)(?P<body>.*?)"
+    r"(<!-- report\.py:begin (?P<name>[a-z0-9_]+) -->\n)(?P<body>.*?)"
     r"(<!-- report\.py:end (?P=name) -->)",
     re.S,
 )
@@ -108,10 +108,11 @@ def settings_line(data: dict, file: str, what: str) -> str:
 # sections
 
 
-def shapes(res: dict) -> str:
+def shapes(res: dict, file: str = "shapes.json") -> str:
     """Shape accuracy (``benchmarks/shapes.py``): per object, strategy and model, Hausdorff (% of
-    the bounding-box diagonal) at the checkpoints, Chamfer and U at the last, travel to 5 %."""
-    data = res["shapes.json"]
+    the bounding-box diagonal) at the checkpoints, Chamfer and U at the last, travel to 5 %.
+    ``file``: the results file (``shapes_8m.json``: the 8 m run of ``--tag shapes_8m``)."""
+    data = res[file]
     st = data["settings"]
     cps = st["checkpoints_m"]
     by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
@@ -149,7 +150,7 @@ def shapes(res: dict) -> str:
         f"per axis, {st['hausdorff_samples']} surface samples, {st['dtype']}, "
         f"{st['simulator']}; median [min, max] over the seeds; {len(missing)} runs missing"
     )
-    out = table(head, rows) + "\n\n" + settings_line(data, "shapes.json", what)
+    out = table(head, rows) + "\n\n" + settings_line(data, file, what)
     if data.get("floors"):
         parts = ", ".join(
             f"{obj} {f['hausdorff_pct']:.1f} / {f['chamfer_pct']:.2f}"
@@ -800,6 +801,7 @@ SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "shapes": (("shapes.json",), shapes),
     "shape_claims": (("shapes.json",), shape_claims),
     "shapes_fine": (("shapes_fine.json",), shapes_fine),
+    "shapes_8m": (("shapes_8m.json",), lambda res: shapes(res, "shapes_8m.json")),
     "update_latency": (("update_latency.json",), update_latency),
     "update_scale": (("update_latency_scale.json",), update_scale),
     "extract_mesh": (("update_latency.json",), extract_mesh),
