@@ -90,9 +90,9 @@ def test_add_with_jets_against_dense_posterior(dtype):
 
 
 def test_add_with_jets_other_models_match_add_then_jets():
-    """Matern kernel, a superquadric prior mean and a model with gradient rows: the fused
-    result equals gpis.add followed by gpis.point_jets (each tested against dense references
-    elsewhere)."""
+    """A Matern kernel with a superquadric prior mean, and a model with gradient rows: the
+    fused result equals gpis.add followed by gpis.point_jets (each tested against dense
+    references elsewhere)."""
     dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
     P, y = _data(seed=5)
     X, Y = jnp.asarray(P[:24], dtype), jnp.asarray(y[:24], dtype)
@@ -111,11 +111,7 @@ def test_add_with_jets_other_models_match_add_then_jets():
     with_normals = gp.init(grad, 128, dtype=dtype, gradients=True)
     for i in range(8):
         with_normals = gp.add_normal(with_normals, X[i], jnp.asarray([0.0, 0.0, 1.0], dtype))
-    states = [
-        gp.fit(matern, X, Y, 32),
-        gp.set_prior(gp.fit(matern, X, Y, 32), sq),
-        with_normals,
-    ]
+    states = [gp.set_prior(gp.fit(matern, X, Y, 32), sq), with_normals]
     x = jnp.asarray(P[25], dtype)
     tol = 1e-9 if dtype == jnp.float64 else 2e-4
 

@@ -14,9 +14,11 @@ BOX = shapes.Box((0.3, 0.3, 0.2))
 
 
 def _explore(**kw):
+    # one checkpoint on a coarse metric grid: the test is about the buffers, not the metrics
     return K.explore(
-        BOX, "greedy", budget=0.3, model="free", key=0, checkpoints=(0.3,), progress=False, **kw
-    )
+        BOX, "greedy", budget=0.3, model="free", key=0, checkpoints=(0.3,), progress=False,
+        mesh_resolution=16, hausdorff_samples=300, **kw,
+    )  # fmt: skip
 
 
 def test_a_run_grows_past_its_estimated_capacity(monkeypatch):
@@ -40,7 +42,7 @@ def test_a_run_grows_past_its_estimated_capacity(monkeypatch):
 
 def test_a_run_that_reaches_max_rows_ends_full(monkeypatch):
     monkeypatch.setattr(ideal, "run_capacity", lambda budget, spacing, rows=1: 128)
-    monkeypatch.setattr(K, "MAX_ROWS", 150)
+    monkeypatch.setattr(K, "MAX_ROWS", 128)  # no room to grow: the ~170 rows do not fit
     r = _explore()
     assert r.status == "full" and "MAX_ROWS" in r.message
-    assert int(r.state.n) <= r.state.capacity <= 256
+    assert r.state.capacity == 128 and int(r.state.n) > 128 - 4

@@ -670,7 +670,9 @@ def explore(
     rec = Recorder(run)
     rec.record(0.0)
     status = drive(run, rec, policy, p)
-    if status == "ok" and run.full:
+    # full: the buffers could not grow and did fill (room is reserved per chunk for the worst
+    # case, so a run near MAX_ROWS that still had room for what it sampled stays "ok")
+    if status == "ok" and run.full and int(run.state.n) + run.cfg.rows_per_contact > run.capacity:
         return run.result(
             rec,
             "full",
