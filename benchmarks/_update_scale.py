@@ -13,7 +13,9 @@ sphere, it times (each a median over ``repeats`` >= 20 calls, compile time apart
   one solve -- the target's number) and apart (``add`` then
   :func:`jaxgpis.strategies.greedy_direction`, two passes over the factor); the greedy
   direction alone, and through the generic autodiff path (three solves), for comparison;
-* ``add`` at n = 512 in a buffer of 8192: the cost follows n, not the capacity.
+* ``add`` at n = 512 in a buffer of 8192: the cost follows n, not the capacity;
+* the dispatch floor: a donated jitted call on the same state that does no work (what any
+  jitted update called from Python costs at least).
 
 The compiled HLO of the donated add, remove and step is searched for a copy or transpose of the
 (cap, cap) factor. Targets (the issue's): add <= 2x the SciPy floor, float32 add no slower than
@@ -70,6 +72,13 @@ def _step(state, x, y):
     return state, strategies.greedy_direction(state, x)
 
 
+def _touch(state, x, y):
+    # a donated call that reads its inputs and changes one scalar of the state: the fixed cost
+    # of dispatching a jitted update of this pytree (no solve)
+    bump = (0 * x[0] + 0 * y).astype(jnp.int32)
+    return state._replace(n_rejected=state.n_rejected + bump)
+
+
 def _generic_greedy(state, x):
     # the autodiff path: jax.grad of the variance and gpis.normal (three solves)
     return strategies.greedy_direction(state, x, lambda s, x: variance_acquisition(s, x))
@@ -84,6 +93,7 @@ class Scale:
         self.remove = jax.jit(gp.remove, donate_argnums=0)
         self.step = jax.jit(_step, donate_argnums=0)
         self.fused = jax.jit(strategies.add_and_greedy, donate_argnums=0)
+        self.touch = jax.jit(_touch, donate_argnums=0)
         self.greedy = jax.jit(strategies.greedy_direction)
         self.generic = jax.jit(_generic_greedy)
 
@@ -121,6 +131,10 @@ class Scale:
             "hlo_factor_copies": hlo_big_copies(hlo, (cap, cap)),
             "hlo_alias": hlo_aliased_params(hlo),
         }
+        # the dispatch floor: the same donated call pattern without any work
+        state = block(self.touch(state, *xs[0]))
+        timing, state = time_chain(self.touch, state, xs[2 : R + 2])
+        out["dispatch"] = {"timing": timing}
         if cap != 2 * n:
             return out
 
@@ -291,6 +305,10 @@ def report(res: dict) -> dict:
             r = _t(e["add"]) / _t(e["scipy_solve"])
             ok = "PASS" if r <= TARGETS["add_vs_scipy"] else "MISS"
             target(f"add / SciPy floor, n={n}", dtype, r, f"{r:.2f}x", "<= 2x", ok)
+            if "dispatch" in e:  # a jitted call that does nothing, against the same floor
+                r = _t(e["dispatch"]) / _t(e["scipy_solve"])
+                label = f"(empty donated jitted call / SciPy floor), n={n}"
+                target(label, dtype, r, f"{r:.2f}x", "-", "info")
             r = _t(e["remove_oldest"]) / _t(e["add"])
             ok = "PASS" if r <= TARGETS["remove_vs_add"] else "MISS"
             target(f"remove(0) / add, n={n}", dtype, r, f"{r:.2f}x", "<= 3x", ok)
