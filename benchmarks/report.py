@@ -157,9 +157,10 @@ def shapes(res: dict, file: str = "shapes.json") -> str:
             for obj, f in data["floors"].items()
         )
         out += (
-            "\n\nThe metric grid's own floor (the true surface meshed on the runs' grid; no "
-            f"learned surface can be measured below it), Hausdorff / Chamfer % of the diagonal: "
-            f"{parts}."
+            "\n\nThe metric grid's own floor (the true surface meshed on the runs' grid: what "
+            "the grid does to the truth itself; a learned surface smoother or thicker than the "
+            "truth, e.g. a thin wall learned as a shell, can measure below it), Hausdorff / "
+            f"Chamfer % of the diagonal: {parts}."
         )
     checks = data.get("targets", [])
     if checks:

@@ -314,7 +314,10 @@ def _pct(v) -> str:
 def floors(objects, settings: dict) -> dict[str, dict]:
     """Per object, the error of meshing the *true* surface on the runs' metric grid
     (:func:`jaxgpis.metrics.resolution_floor`: the run's bounds, ``mesh_resolution``, the
-    truth samples of seed 0): no learned surface can be measured below it."""
+    truth samples of seed 0): what this grid does to the truth itself. Not a strict lower
+    bound: a learned surface smoother or thicker than the truth (a thin wall learned as a
+    shell) meshes more completely and can measure below it (the bowl: floor 9.1 % at 40 cells,
+    ``sensed`` 5.5 % at 8 m)."""
     margin = kinematic.ExploreConfig().margin
     n = settings["hausdorff_samples"]
     out = {}
@@ -339,11 +342,14 @@ def floors(objects, settings: dict) -> dict[str, dict]:
 
 
 def _floor_note(floor: dict | None, field: str, limit: float) -> str:
-    """``"; floor X %"`` where the metric grid's own floor is above a target's limit (the
-    target cannot be met at this resolution whatever the model)."""
+    """``"; floor X %"`` where the metric grid's own floor is above a target's limit (the true
+    surface itself misses the target on this grid; a smoother learned one may not)."""
     if floor is None or floor[field] <= limit:
         return ""
-    return f"; the metric grid's own floor is {floor[field]:.3g} %: unreachable at this resolution"
+    return (
+        f"; the metric grid's own floor is {floor[field]:.3g} %: the true surface itself "
+        "measures that on this grid"
+    )
 
 
 def _load_range(runs: list[dict]):
@@ -439,7 +445,8 @@ def floors_line(floor: dict | None) -> str:
     )
     return (
         "Floor of the metric grid (the true surface meshed on the runs' grid, Hausdorff / "
-        f"Chamfer % of the diagonal; no learned surface can be measured below it): {parts}."
+        "Chamfer % of the diagonal: what the grid does to the truth itself; a learned surface "
+        f"smoother or thicker than the truth can measure below it): {parts}."
     )
 
 

@@ -166,13 +166,16 @@ _FLOOR_CHUNK = 1 << 16
 def resolution_floor(
     shape: Shape, bounds: Any, resolution: int, n_samples: int = 20000, key: Any = None, truth=None
 ) -> Floor:
-    """The smallest error a metric mesh of this grid can show: the Hausdorff and Chamfer
+    """What a metric mesh of this grid does to the truth itself: the Hausdorff and Chamfer
     distances between the true surface and *its own* marching-cubes mesh on the grid that
     :func:`jaxgpis.surface.extract_mesh` uses for ``(bounds, resolution)``.
 
     A learned surface meshed at this resolution is measured against the truth through the same
-    discretisation, so errors below the floor are not resolvable: a thin wall (a 6 mm bowl on
-    1.75 cm cells) or a sharp edge costs up to a cell whatever the model. With ``truth`` the
+    discretisation: a thin wall (a 6 mm bowl on 1.75 cm cells) or a sharp edge costs up to a
+    cell. It is not a strict lower bound: a learned surface smoother or thicker than the truth
+    (a thin wall learned as a shell) meshes more completely and can measure below it
+    (measured: the bowl's floor at 40 cells is 9.1 % of the diagonal, the ``sensed`` model
+    reached 5.5 % there after 8 m). With ``truth`` the
     fixed samples a run is measured against, the floor also holds their sampling error (the
     largest gaps between 4000 random points on a 1 m^2 surface are about 3 cm). Compare a
     target with the floor before reading a MISS as the model's.

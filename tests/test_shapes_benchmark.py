@@ -153,11 +153,12 @@ def test_the_metric_floor_is_reported_and_named_where_a_target_is_below_it(summa
     assert 0 < f["hausdorff_m"] < 2 * f["cell_m"] and 0 < f["chamfer_m"] < f["hausdorff_m"]
     assert f["hausdorff_pct"] == pytest.approx(100 * f["hausdorff_m"] / DIAG)
     assert "Floor of the metric grid" in table
-    # a target below the floor says it cannot be met at this resolution; one above does not
+    # a target below the floor says the true surface itself misses it on this grid; one above
+    # does not
     high = {"box": {**f, "hausdorff_pct": 9.0}}
     texts = [t for t, _ in bench.targets(data["rows"], *REC.split(":")[::-1], 4.0, high)]
-    assert any("8 % at 4 m" in t and "unreachable" in t for t in texts)
-    assert not any("unreachable" in c["target"] for c in data["targets"])
+    assert any("8 % at 4 m" in t and "the true surface itself" in t for t in texts)
+    assert not any("the true surface itself" in c["target"] for c in data["targets"])
 
 
 def test_bad_configs_and_shards_are_refused(tmp_path, capsys):
