@@ -53,6 +53,15 @@ def _unit(g: jax.Array, scale: jax.Array) -> jax.Array:
     return jnp.where(ok, g * lax.rsqrt(jnp.where(ok, n2, 1.0)), 0.0)
 
 
+def _solve_kappa_and_jacobian(state: GPISState, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(L^{-1} kappa(x), L^{-1} d kappa / dx)``: ``(cap,)`` and ``(cap, d)``, one solve with
+    ``d + 1`` right-hand sides (zero in the padding)."""
+    k = kappa(state, x)
+    J = jax.jacfwd(lambda x: kappa(state, x))(x)
+    VU = forward_solve(state, jnp.concatenate([k[:, None], J], axis=1))
+    return VU[:, 0], VU[:, 1:]
+
+
 def _jets(state: GPISState, x: jax.Array, v, U) -> PointJets:
     """The jets at ``x`` from ``v = L^{-1} kappa(x)`` and ``U = L^{-1} d kappa / dx``."""
     p = state.params
@@ -93,10 +102,7 @@ def point_jets(state: GPISState, x: jax.Array) -> PointJets:
     """
     x = check_points(x, state.dim, "point_jets", batch=False, name="x")
     x = x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(state.dtype)
-    k = kappa(state, x)
-    J = jax.jacfwd(lambda x: kappa(state, x))(x)  # (cap, d), zero in the padding
-    VU = forward_solve(state, jnp.concatenate([k[:, None], J], axis=1))
-    return _jets(state, x, VU[:, 0], VU[:, 1:])
+    return _jets(state, x, *_solve_kappa_and_jacobian(state, x))
 
 
 def add_with_jets(state: GPISState, x, y) -> tuple[GPISState, PointJets]:
@@ -148,10 +154,7 @@ def _add_with_jets_impl(state: GPISState, x, y) -> tuple[GPISState, PointJets]:
     dtype = state.dtype
     x = x.astype(dtype)
     p = state.params
-    k = kappa(state, x)
-    J = jax.jacfwd(lambda x: kappa(state, x))(x)  # (cap, d), zero in the padding
-    VU = forward_solve(state, jnp.concatenate([k[:, None], J], axis=1))
-    l, U = VU[:, 0], VU[:, 1:]  # noqa: E741
+    l, U = _solve_kappa_and_jacobian(state, x)  # noqa: E741
     new = add_row(state, x, y, l)
     added = new.n > state.n
     idx = jnp.minimum(state.n, state.capacity - 1)
