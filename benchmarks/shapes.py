@@ -12,6 +12,7 @@ Run::
     python benchmarks/shapes.py --quick     # box, cracker box, banana; 2 seeds; 2 m (development)
     python benchmarks/shapes.py             # all 8 objects, 5 seeds, 8 m (hours on 2 cores)
     python benchmarks/shapes.py --objects box bowl --models paper prior --seeds 3 --budget 4
+    python benchmarks/shapes.py --scale 0.4 --tag shapes_x1 ...   # the YCB objects at real size
 
 Every checkpoint of every run (``"kind": "checkpoint"``) and then each finished run
 (``"kind": "run"``) are appended, fsync'd, to ``benchmarks/results/shapes_runs.jsonl`` as they
@@ -60,17 +61,19 @@ SLIDING = ("greedy", "global", "greedy_global", "coverage", "level_set")
 PROBING = ("random_probe", "active_probe")
 
 
-def make_object(name: str) -> shapes.Shape:
-    """The benchmark's objects at paper scale (YCB scans x2.5, centred)."""
+def make_object(name: str, scale: float = 1.0) -> shapes.Shape:
+    """The benchmark's objects at paper scale (YCB scans x2.5, centred), times ``scale``
+    (0.4: the YCB objects at their real size; the scans' exact-SDF band scales with them)."""
+    s = float(scale)
     if name == "box":
-        return shapes.Box()
+        return shapes.Box(size=(0.5 * s, 0.5 * s, 0.25 * s))
     if name == "bowl":
-        return shapes.Bowl()
+        return shapes.Bowl(diameter=0.3 * s, height=0.09 * s, thickness=0.006 * s)
     if name == "cylinder":
-        return shapes.Cylinder(radius=0.15, height=0.3)
+        return shapes.Cylinder(radius=0.15 * s, height=0.3 * s)
     if name == "torus":
-        return shapes.Torus(major_radius=0.2, minor_radius=0.07)
-    return shapes.ycb(name, scale=2.5)
+        return shapes.Torus(major_radius=0.2 * s, minor_radius=0.07 * s)
+    return shapes.ycb(name, scale=2.5 * s)
 
 
 OBJECTS = ("box", "bowl", "cylinder", "torus", *shapes.YCB_BENCHMARK)
@@ -83,14 +86,16 @@ def checkpoints_of(budget: float, checkpoints=None) -> tuple[float, ...]:
     return tuple(t for t in cps if t <= budget + 1e-9) or (budget,)
 
 
-def fine_metrics(res, shape, seed: int, resolution: int, n_samples: int) -> dict | None:
+def fine_metrics(
+    res, shape, seed: int, resolution: int, n_samples: int, scale: float = 1.0
+) -> dict | None:
     """Hausdorff and Chamfer of a run's FINAL model meshed at ``resolution`` cells per axis
     (no variance), against the run's own truth samples, with the grid's floor there: thin
     walls need finer cells than the checkpoints' metric meshes (the bowl's floor is 9.1 % at
     40 cells, 2.2 % at 100)."""
     from jaxgpis import surface
 
-    bounds = shape.bounds(margin=kinematic.ExploreConfig().margin)
+    bounds = shape.bounds(margin=kinematic.ExploreConfig().margin * scale)
     truth = shape.sample_surface(n_samples, seed)
     mesh = surface.extract_mesh(res.state, bounds, resolution, with_variance=False)
     floor = metrics.resolution_floor(shape, bounds, resolution, n_samples, truth=truth)
@@ -114,11 +119,15 @@ def run_one(
     log=None,
     checkpoints=None,
     final_resolution: int | None = None,
+    scale: float = 1.0,
 ):
     """One exploration; ``log(record)`` (if given) gets every checkpoint as it is taken; with
     ``final_resolution``, the final model is also measured at that resolution
-    (:func:`fine_metrics`)."""
-    shape = make_object(obj)
+    (:func:`fine_metrics`). With ``scale``, the object is ``scale`` times its paper size and
+    the run's config is ``ExploreConfig().scaled(scale)`` (every length setting scaled to the
+    object); ``budget``, ``checkpoints`` and the record's travels stay in paper-scale metres
+    (the probe travels ``scale`` times them)."""
+    shape = make_object(obj, scale)
     diag = shape.characteristic_size
     cps = checkpoints_of(budget, checkpoints)
     t0 = time.perf_counter()
@@ -126,32 +135,35 @@ def run_one(
     def checkpoint(row):
         if log is not None:
             ids = {"object": obj, "strategy": strategy, "model": model, "seed": seed}
-            log({"kind": "checkpoint", **ids, **row})
+            log({"kind": "checkpoint", **ids, **row, "scale": scale})
 
     res = kinematic.explore(
         shape,
         strategy,
-        budget=budget,
+        budget=budget * scale,
         key=seed,
+        config=kinematic.ExploreConfig().scaled(scale),
         start_direction=experiments.start_direction(seed),
-        checkpoints=cps,
+        checkpoints=tuple(t * scale for t in cps),
         model=model,
         on_checkpoint=checkpoint,
         **settings,
     )
     at, last = {}, None
     for t in cps:
-        row = {f: res.at(t, f) for f in ("hausdorff", "chamfer", "uncertainty")}
+        row = {f: res.at(t * scale, f) for f in ("hausdorff", "chamfer", "uncertainty")}
         if not all(math.isfinite(v) for v in row.values()) and last is not None:
             # a run that stopped early (status "stalled"/"threshold") keeps what it learned:
             # its later checkpoints carry its last metrics (flagged; the status says why)
             row = {**last, "carried": True}
         at[str(t)] = row
         last = {f: row[f] for f in ("hausdorff", "chamfer", "uncertainty")}
-    reach = experiments.travel_to_reach(res, 0.05 * diag)
+    reach = experiments.travel_to_reach(res, 0.05 * diag) / scale
     fine = None
     if final_resolution and res.status != "no_contact":
-        fine = fine_metrics(res, shape, seed, final_resolution, settings["hausdorff_samples"])
+        fine = fine_metrics(
+            res, shape, seed, final_resolution, settings["hausdorff_samples"], scale
+        )
     return {
         "kind": "run",
         "object": obj,
@@ -162,7 +174,8 @@ def run_one(
         "diagonal_m": diag,
         "at": at,
         "travel_to_5pct_m": reach if math.isfinite(reach) else None,
-        "final_travel_m": float(res.travel[-1]) if len(res.travel) else 0.0,
+        "final_travel_m": float(res.travel[-1]) / scale if len(res.travel) else 0.0,
+        "scale": scale,
         "n_points": int(res.state.n),
         "seconds": time.perf_counter() - t0,
         "loadavg": os.getloadavg()[0],
@@ -311,18 +324,18 @@ def _pct(v) -> str:
     return "none" if v is None else f"{v:.3g} %"
 
 
-def floors(objects, settings: dict) -> dict[str, dict]:
+def floors(objects, settings: dict, scale: float = 1.0) -> dict[str, dict]:
     """Per object, the error of meshing the *true* surface on the runs' metric grid
     (:func:`jaxgpis.metrics.resolution_floor`: the run's bounds, ``mesh_resolution``, the
     truth samples of seed 0): what this grid does to the truth itself. Not a strict lower
     bound: a learned surface smoother or thicker than the truth (a thin wall learned as a
     shell) meshes more completely and can measure below it (the bowl: floor 9.1 % at 40 cells,
     ``sensed`` 5.5 % at 8 m)."""
-    margin = kinematic.ExploreConfig().margin
+    margin = kinematic.ExploreConfig().margin * scale
     n = settings["hausdorff_samples"]
     out = {}
     for obj in objects:
-        shape = make_object(obj)
+        shape = make_object(obj, scale)
         diag = shape.characteristic_size
         f = metrics.resolution_floor(
             shape,
@@ -503,6 +516,14 @@ def main(argv=None) -> int:
         default=None,
         help="also mesh each run's final model at this resolution (thin walls)",
     )
+    ap.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        help="objects this many times their paper size (0.4: the YCB objects at their real "
+        "size) with every length setting scaled to them (ExploreConfig.scaled); --budget, "
+        "--checkpoints and the reported travels stay in paper-scale metres",
+    )
     ap.add_argument("--resume", action="store_true", help="skip runs already in the JSONL")
     ap.add_argument("--tag", default="shapes", help="results file stem")
     ap.add_argument(
@@ -516,6 +537,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.seeds is not None and args.seeds < 1:
         ap.error("--seeds must be >= 1")
+    if not (args.scale > 0 and math.isfinite(args.scale)):
+        ap.error("--scale must be a positive number")
     if args.budget is not None and not (args.budget > 0 and math.isfinite(args.budget)):
         ap.error("--budget must be a positive number of metres")
     if args.checkpoints is not None and not all(
@@ -572,6 +595,12 @@ def main(argv=None) -> int:
                 done.update(read_runs(log))
         except FileFormatError as e:
             ap.error(f"--resume: {e}")
+        other = sorted({r.get("scale", 1.0) for r in done.values()} - {args.scale})
+        if other:
+            ap.error(
+                f"--resume: the run logs of tag {args.tag!r} hold runs at scale {other}, not "
+                f"{args.scale:g}: use another --tag"
+            )
     elif jsonl.exists():
         jsonl.unlink()
     cps = checkpoints_of(budget, args.checkpoints)
@@ -591,7 +620,7 @@ def main(argv=None) -> int:
     for i, (o, s, m, k) in enumerate(todo):
         r = run_one(
             o, s, m, k, budget, settings, lambda rec: append_jsonl(jsonl, rec), cps,
-            args.final_resolution,
+            args.final_resolution, args.scale,
         )  # fmt: skip
         done[_key(r)] = r
         append_jsonl(jsonl, r)
@@ -613,7 +642,7 @@ def main(argv=None) -> int:
     rows = summarise(runs, budget, cps)
     rec_model, rec_strategy = kinematic.RECOMMENDED_MODEL, kinematic.RECOMMENDED_STRATEGY
     print("metric floors (the true surface meshed on the runs' grid) ...", flush=True)
-    floor = floors(objects, settings)
+    floor = floors(objects, settings, args.scale)
     checks = targets(rows, rec_model, rec_strategy, budget, floor) if rec_model in models else []
     for text, ok in checks:
         print(f"  {'PASS' if ok else 'MISS'}  {text}")
@@ -626,6 +655,9 @@ def main(argv=None) -> int:
             "seeds": seeds,
             "budget_m": budget,
             "checkpoints_m": list(cps),
+            # objects (and every length setting) at this multiple of the paper's size; the
+            # travels above and in the rows are paper-scale metres (the probe went scale x them)
+            "scale": args.scale,
             "mesh_resolution": args.mesh_resolution,
             "hausdorff_samples": args.hausdorff_samples,
             "dtype": "float64",

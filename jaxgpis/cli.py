@@ -150,8 +150,42 @@ def _require_out(ap: argparse.ArgumentParser, out: Path) -> None:
 # explore
 
 
-def _explore_config(ap, args) -> dict:
-    """ExploreConfig overrides from the arguments, validated by building the config."""
+#: the bounding-box diagonal (m) the default lengths are made for: the paper's box
+REFERENCE_DIAGONAL = 0.75
+
+
+def scale_arg(text: str) -> float | str:
+    """argparse type of ``--scale``: ``auto`` or a positive finite factor."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    return positive_float(text)
+
+
+def _length_scale(ap, args, shape) -> float:
+    """The ``--scale`` factor (``auto``: the object's diagonal over the paper box's 0.75 m);
+    a warning where the default lengths do not fit the object."""
+    diag = float(shape.characteristic_size)
+    if args.scale == "auto":
+        f = diag / REFERENCE_DIAGONAL
+        _log(f"--scale auto: the object's diagonal is {diag:.3g} m: lengths x {f:.3g}", args.quiet)
+        return f
+    f = float(args.scale)
+    ratio = diag / (REFERENCE_DIAGONAL * f)
+    if not 0.5 <= ratio <= 2.0:
+        _log(
+            f"warning: the object's diagonal is {diag:.3g} m, {ratio:.2g} x the "
+            f"{REFERENCE_DIAGONAL * f:.3g} m the run's lengths (kernel length scale, sample "
+            "spacing, step length) are made for: --scale auto scales them to the object",
+            args.quiet,
+        )
+    return f
+
+
+def _explore_config(ap, args, scale: float = 1.0) -> dict:
+    """ExploreConfig overrides from the arguments, validated by building the config; with
+    ``scale`` (``--scale``), every length setting of the config and of its model is scaled by
+    it (``ExploreConfig.scaled``) except the metric ``--checkpoint`` spacing and ``--budget``,
+    which stay the metres typed."""
     from jaxgpis.sim.kinematic import ExploreConfig
 
     over = {"normals": args.normals, "checkpoint": args.checkpoint}
@@ -163,7 +197,15 @@ def _explore_config(ap, args) -> dict:
     elif args.physics == "ideal":  # the physics loops run the paper's model
         over["model"] = RECOMMENDED_MODEL
     try:
-        ExploreConfig(**over)
+        cfg = ExploreConfig(**over)
+        if scale != 1.0:
+            scaled = cfg.scaled(scale)
+            base = ExploreConfig()
+            for f in (*ExploreConfig.LENGTH_FIELDS, "normal_magnitude", "free_slope"):
+                if getattr(scaled, f) != getattr(base, f) and f != "checkpoint":
+                    over[f] = getattr(scaled, f)
+            over["length_unit"] = scaled.length_unit
+            ExploreConfig(**over)
     except (TypeError, ValueError) as e:
         ap.error(str(e))
     return over
@@ -232,7 +274,9 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
         shape, tag = parse_object(args.object)
     except ValueError as e:
         ap.error(f"argument OBJECT: {e}")
-    over = _explore_config(ap, args)
+    if args.scale != 1.0 and physics is not None:
+        ap.error(f"argument --scale: --physics {args.physics} runs the paper's lengths only")
+    over = _explore_config(ap, args, _length_scale(ap, args, shape) if physics is None else 1.0)
     _require_out(ap, args.out)
     strategies, seeds = tuple(args.strategies or STRATEGIES), tuple(range(args.seeds))
     if physics is not None:
@@ -560,6 +604,15 @@ def build_parser() -> argparse.ArgumentParser:
         default="ideal",
         help="simulator: ideal (default), mjx or c (MuJoCo: the probe slides under the paper's "
         "controller; sliding strategies only; a run lasts about budget / 0.1 m/s x 1.5)",
+    )
+    e.add_argument(
+        "--scale",
+        type=scale_arg,
+        default=1.0,
+        help="scale every length setting (kernel length scale, sample spacing, step length, "
+        "free-space offsets) by this factor, for objects of another size than the paper's "
+        f"{REFERENCE_DIAGONAL} m diagonal box; auto: the object's diagonal / {REFERENCE_DIAGONAL} "
+        "m (default 1: the paper's lengths; --budget and --checkpoint stay in metres)",
     )
     e.add_argument("--resolution", type=resolution, default=None, help="mesh cells per axis")
     e.add_argument("--checkpoint", type=positive_float, default=0.25, help="metric spacing (m)")

@@ -191,15 +191,16 @@ def _unpack(theta: Array, R0: Array, dtype) -> tuple[Array, Array, Array, Array]
     return center, R, axes, eps
 
 
-def _pca_frame(X: Array, w: Array) -> tuple[Array, Array, Array]:
-    """Weighted mean, principal axes (columns, right-handed) and ``sqrt(3 var)`` extents."""
+def _pca_frame(X: Array, w: Array, unit: Array = 1.0) -> tuple[Array, Array, Array]:
+    """Weighted mean, principal axes (columns, right-handed) and ``sqrt(3 var)`` extents, each
+    at least ``unit`` mm (``unit``: the fit's length unit, 1 at the default scale)."""
     sw = jnp.maximum(jnp.sum(w), 1)
     mu = jnp.sum(w[:, None] * X, 0) / sw
     D = X - mu
     C = (w[:, None] * D).T @ D / sw
-    evals, evecs = jnp.linalg.eigh(C + 1e-12 * jnp.eye(3, dtype=X.dtype))
+    evals, evecs = jnp.linalg.eigh(C + 1e-12 * unit**2 * jnp.eye(3, dtype=X.dtype))
     evecs = evecs.at[:, 2].multiply(jnp.sign(jnp.linalg.det(evecs)))
-    return mu, evecs, jnp.sqrt(3 * jnp.maximum(evals, 0)) + 1e-3
+    return mu, evecs, jnp.sqrt(3 * jnp.maximum(evals, 0)) + 1e-3 * unit
 
 
 def fit_prior(
@@ -288,9 +289,12 @@ def _fit_impl(X, mask, free, free_mask, hyper, *, iters: int, ellipsoid: bool) -
     w = mask.astype(dt)
     wf = free_mask.astype(dt)
     n = jnp.maximum(jnp.sum(w), 1)
-    mu, R0, a0 = _pca_frame(X, w)
+    # the fit's own lengths (floors, damping) in units of its Cauchy scale: exactly the
+    # defaults' at 2 cm, and scaled with it, so a scaled object gets the scaled fit
+    unit = scale / 0.02
+    mu, R0, a0 = _pca_frame(X, w, unit)
     spread = jnp.max(jnp.where(mask[:, None], jnp.abs((X - mu) @ R0), 0), axis=0)
-    log_amax = jnp.log(amax_f * jnp.maximum(spread, 1e-2))
+    log_amax = jnp.log(amax_f * jnp.maximum(spread, 1e-2 * unit))
     free_dims = jnp.ones(_N_THETA, dt).at[9:11].set(0.0 if ellipsoid else 1.0)
 
     def dist(theta, x):
@@ -329,7 +333,7 @@ def _fit_impl(X, mask, free, free_mask, hyper, *, iters: int, ellipsoid: bool) -
         J = jax.jacfwd(residuals)(theta, rw) * free_dims
         A = J.T @ J
         g = J.T @ r
-        A = A + lam * (jnp.diag(jnp.diag(A)) + 1e-9 * jnp.eye(_N_THETA, dtype=dt))
+        A = A + lam * (jnp.diag(jnp.diag(A)) + 1e-9 * unit**2 * jnp.eye(_N_THETA, dtype=dt))
         A = A + jnp.diag(1 - free_dims)
         delta = -jnp.linalg.solve(A, g) * free_dims
         theta_new = theta + delta

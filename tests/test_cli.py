@@ -119,6 +119,9 @@ BAD = [
     (["explore", "sphere", "--physics", "mjx", "--model", "prior"], "argument --model"),
     (["explore", "sphere", "--physics", "c", "--normals", "tangent"], "argument --normals"),
     (["explore", "sphere", "--physics", "euler"], "argument --physics"),
+    (["explore", "sphere", "--scale", "0"], "argument --scale"),
+    (["explore", "sphere", "--scale", "big"], "argument --scale"),
+    (["explore", "sphere", "--physics", "c", "--scale", "2"], "argument --scale"),
     (["demo", "--seeds", "0"], "argument --seeds"),
     (["demo", "--budget", "-1"], "argument --budget"),
     (["demo", "--strategies", "nope"], "argument --strategies"),
@@ -570,3 +573,28 @@ def test_summary_json_is_strict_json(explored):
     reach = json.loads(text)["travel_to_5pct_hausdorff_m"]
     values = [v for vs in reach.values() for v in vs]
     assert values and all(v is None or (isinstance(v, float) and v > 0) for v in values)
+
+
+def test_scale_auto_explores_a_small_box_as_the_papers_box_in_other_units(tmp_path, capsys):
+    """``--scale auto`` on a box 0.4 times the paper's: the lengths are scaled to it (the
+    settings say so), and random probing with the same seed ends with 0.4 times the
+    paper-size box's Hausdorff error (metres) and 1 / 0.4 times its U (the paper's IMQ kernel
+    has amplitude 1 / l): the same run in other units. Without it, the CLI warns."""
+    small = ["explore", "box:0.2,0.2,0.1", "--strategies", "random_probe", "--seeds", "1"]
+    small += ["--resolution", "16", "--budget", "0.12", "--checkpoint", "0.04"]
+    big = ["explore", "box:0.5,0.5,0.25", "--strategies", "random_probe", "--seeds", "1"]
+    big += ["--resolution", "16", "--budget", "0.3", "--checkpoint", "0.1"]
+    assert main([*small, "--scale", "auto", "--out", str(tmp_path / "s")]) == 0
+    assert "lengths x 0.4" in capsys.readouterr().out
+    assert main([*big, "--quiet", "--out", str(tmp_path / "b")]) == 0
+    cfg = read_json(tmp_path / "s" / "explore_settings.json")["config"]
+    assert cfg["length_unit"] == pytest.approx(0.4)
+    assert cfg["spacing"] == pytest.approx(0.004) and cfg["alpha"] == pytest.approx(0.016)
+    assert cfg["checkpoint"] == 0.04  # the metres typed
+    a = read_json(tmp_path / "b" / "box_summary.json")["table"][-1]
+    b = read_json(tmp_path / "s" / "box_summary.json")["table"][-1]
+    assert b["H_median"] == pytest.approx(0.4 * a["H_median"], rel=1e-6)
+    assert b["U_median"] == pytest.approx(a["U_median"] / 0.4, rel=1e-6)
+    # the paper's lengths on the small box: a warning that says what to do
+    assert main([*small, "--out", str(tmp_path / "w"), "--budget", "0.05"]) == 0
+    assert "--scale auto" in capsys.readouterr().out

@@ -166,3 +166,25 @@ def test_bad_configs_and_shards_are_refused(tmp_path, capsys):
     assert "--configs" in capsys.readouterr().err
     assert _call("--shard", "2/2", "--results", str(tmp_path), "--summarise-only") == 2
     assert "--shard" in capsys.readouterr().err
+
+
+def test_scale_scales_the_objects_and_refuses_mixed_run_logs(tmp_path, capsys):
+    """``--scale 0.4`` (the YCB objects at real size): the objects are 0.4 times the paper's
+    (their diagonals, measured here from their bounds), bad scales are refused, and a run log
+    of another scale is not resumed into this one."""
+    for name in ("box", "bowl", "cylinder", "torus"):
+        big, small = bench.make_object(name), bench.make_object(name, 0.4)
+        lo, hi = small.bounds(margin=0.0)
+        assert np.linalg.norm(np.asarray(hi) - np.asarray(lo)) == pytest.approx(
+            0.4 * big.characteristic_size, rel=1e-9
+        )
+    assert _call("--scale", "0", "--results", str(tmp_path), "--summarise-only") == 2
+    assert "--scale" in capsys.readouterr().err
+    rec = {**_run("random_probe", "paper", 0, [0.2, 0.1, 0.05], [1, 1, 1]), "scale": 1.0}
+    (tmp_path / "shapes_runs.jsonl").write_text(json.dumps(rec) + "\n")
+    rc = _call(
+        "--objects", "box", "--configs", "random_probe:paper", "--seeds", "1", "--budget", "4",
+        "--scale", "0.4", "--results", str(tmp_path), "--summarise-only",
+    )  # fmt: skip
+    assert rc == 2
+    assert "scale" in capsys.readouterr().err

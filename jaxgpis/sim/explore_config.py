@@ -32,6 +32,7 @@ __all__ = [
     "ExploreResult",
     "model_params",
     "model_spec",
+    "scale_params",
 ]
 
 STRATEGIES = (
@@ -78,6 +79,10 @@ class ModelSpec:
         normals, normal_magnitude: the normal observations the model records at every contact
             (``ExploreConfig.normals``, ``normal_magnitude``) when the config leaves them at
             their defaults; None: the config's.
+        length_unit: the model's unit of length relative to the paper's scale (the 0.75 m
+            diagonal box): every length above is already multiplied by it (:meth:`scaled`), and
+            the prior fit's tolerances (:attr:`prior_fit_scale`, the 5 mm of
+            :meth:`free_inside`) follow it.
     """
 
     params: GPISParams
@@ -91,17 +96,43 @@ class ModelSpec:
     keep_prior_on_reject: bool = False
     normals: str | None = None
     normal_magnitude: float | None = None
+    length_unit: float = 1.0
+
+    def scaled(self, factor: float) -> ModelSpec:
+        """The same model for an object ``factor`` times the size: kernel length scales,
+        free-space offsets and the prior's cost scale multiply by ``factor``, gradients
+        (``normal_magnitude``) divide by it, and the noise follows the kernel's amplitude
+        (:func:`scale_params`), so that a run on the scaled object with a scaled config
+        (``ExploreConfig.scaled``) is the same run in other units."""
+        f = check_number(factor, "ModelSpec.scaled: factor", lo=0.0, lo_open=True)
+        if f == 1.0:
+            return self
+        return dataclasses.replace(
+            self,
+            params=scale_params(self.params, f),
+            start_params=scale_params(self.start_params, f),
+            free_offsets=tuple(d * f for d in self.free_offsets),
+            prior_max_cost=self.prior_max_cost * f * f,
+            normal_magnitude=None if self.normal_magnitude is None else self.normal_magnitude / f,
+            length_unit=self.length_unit * f,
+        )
+
+    @property
+    def prior_fit_scale(self) -> float:
+        """The Cauchy scale (m) of the superquadric fit's contact residuals
+        (:func:`jaxgpis.priors.fit_prior`'s ``scale``): 2 cm at the paper's scale."""
+        return PRIOR_FIT_SCALE * self.length_unit
 
     def free_inside(self, prior: priors.PriorParams, free) -> float:
-        """Fraction of the ``(k, 3)`` free-space points ``free`` more than 5 mm inside the
-        prior's superquadric (0 for none)."""
+        """Fraction of the ``(k, 3)`` free-space points ``free`` more than 5 mm (times
+        ``length_unit``) inside the prior's superquadric (0 for none)."""
         F = np.asarray(free, np.float64).reshape(-1, 3)
         if len(F) == 0:
             return 0.0
         k = len(F)
         pad = np.concatenate([F, np.repeat(F[:1], (1 << max(6, (k - 1).bit_length())) - k, 0)])
         d = np.asarray(_radial(prior, jnp.asarray(pad, prior.center.dtype)))[:k]
-        return float(np.mean(d < -0.005))
+        return float(np.mean(d < -0.005 * self.length_unit))
 
     def accepts(self, prior: priors.PriorParams, free) -> bool:
         """Whether a fitted prior is used: the fit succeeded (``weight > 0``), its cost per
@@ -191,6 +222,43 @@ def model_spec(model: str) -> ModelSpec:
     raise ValueError(f"unknown model {model!r}; use one of {MODELS}")
 
 
+#: amplitude factor ``c(f)`` of each named kernel when its length scale is multiplied by ``f``:
+#: ``k(f x, f x'; f l) = c(f) k(x, x'; l)`` (the paper's IMQ, eq. 7, has ``k(x, x) = 1 / l``)
+_KERNEL_AMPLITUDE = {
+    "imq": lambda f: 1.0 / f,
+    "se": lambda f: 1.0,
+    "matern52": lambda f: 1.0,
+    "multiscale": lambda f: 1.0,
+}
+
+
+def scale_params(params: GPISParams, factor: float) -> GPISParams:
+    """The hyperparameters of the same GP for an object ``factor`` times the size.
+
+    With ``x -> f x`` and ``l -> f l`` a named kernel scales by its amplitude factor ``c(f)``
+    (``1 / f`` for the paper's IMQ, 1 for the unit-amplitude kernels), so the noise variances
+    scale by ``c`` too (``sigma_n -> sqrt(c) sigma_n``; a gradient component by
+    ``sqrt(c) / f``): the posterior mean at ``f x`` is then the mean at ``x``, and the
+    variance is ``c`` times it (the acquisitions only rank it, so every plan is the same).
+
+    Raises:
+        ValueError: for a callable kernel (its amplitude law is unknown).
+    """
+    f = check_number(factor, "scale_params: factor", lo=0.0, lo_open=True)
+    if not isinstance(params.kernel, str) or params.kernel not in _KERNEL_AMPLITUDE:
+        raise ValueError(
+            f"scale_params: kernel {params.kernel!r} has no known amplitude law; scale its "
+            "length_scale and noise yourself"
+        )
+    root_c = math.sqrt(_KERNEL_AMPLITUDE[params.kernel](f))
+    return dataclasses.replace(
+        params,
+        length_scale=params.length_scale * f,
+        noise=params.noise * root_c,
+        gradient_noise=params.gradient_noise * root_c / f,
+    )
+
+
 def model_params(model: str) -> GPISParams:
     """The GPIS hyperparameters of a surface model (see ``ExploreConfig.model``)."""
     return model_spec(model).params
@@ -200,6 +268,8 @@ def model_params(model: str) -> GPISParams:
 FREE_OFFSETS = (0.02, 0.05, 0.1)
 #: ... and of ``"sensed"``: the tip and 20 cm of the probe's shaft
 SENSED_OFFSETS = (0.02, 0.05, 0.1, 0.15, 0.2)
+#: Cauchy scale (m) of the superquadric fit at the paper's scale (``ModelSpec.prior_fit_scale``)
+PRIOR_FIT_SCALE = 0.02
 #: ``ExploreConfig.normal_magnitude``'s default (a model's own replaces it only when left so)
 NORMAL_MAGNITUDE = 5.0
 
@@ -261,7 +331,14 @@ class ExploreConfig:
             along the sensed normal (the probe's tip and shaft); None: the model's
             (:func:`model_spec`), ``()``: none.
         free_slope: slope ``s`` (1/m) of the distance labels ``tanh(s d)`` of the models with
-            ``distance_labels`` (the superquadric prior's slope, so labels and prior agree).
+            ``distance_labels`` and of the superquadric prior mean (so labels and prior agree).
+        length_unit: the model's unit of length relative to the paper's scale (objects of
+            about 0.75 m diagonal): the named model's lengths (kernel length scales, free-space
+            offsets, the prior fit's tolerances; :meth:`ModelSpec.scaled`) and the simulator's
+            own distances (tabu radius of failed targets, the touch probes' ray) are multiplied
+            by it. The other fields here are not: :meth:`scaled` scales them all at once, e.g.
+            ``ExploreConfig().scaled(0.4)`` for a YCB object at its real size (the benchmark's
+            are x2.5), with ``budget`` times 0.4 too.
     """
 
     alpha: float = 0.04
@@ -290,6 +367,54 @@ class ExploreConfig:
     prior_offsets: tuple = (0.02, 0.05)
     free_offsets: tuple | None = None
     free_slope: float = 10.0
+    length_unit: float = 1.0
+
+    #: the fields that are lengths (m), scaled by :meth:`scaled` (``normal_magnitude`` and
+    #: ``free_slope`` are per metre: divided)
+    LENGTH_FIELDS = (
+        "alpha",
+        "spacing",
+        "start_offset",
+        "free_min_distance",
+        "approach_length",
+        "lift_cost",
+        "checkpoint",
+        "checkpoints",
+        "min_horizon",
+        "retarget_distance",
+        "margin",
+        "prior_refit_distance",
+        "prior_offsets",
+        "free_offsets",
+    )
+
+    def scaled(self, factor: float) -> ExploreConfig:
+        """This config for an object ``factor`` times the size: every length field
+        (:attr:`LENGTH_FIELDS`) times ``factor``, the per-metre ones (``normal_magnitude``,
+        ``free_slope``) divided by it, and ``length_unit`` times it (the model's and the
+        simulator's own lengths). A run of ``explore(scaled_shape, budget=factor * b,
+        config=cfg.scaled(factor))`` is then the run of budget ``b`` on the original shape in
+        other units (measured: ``benchmarks/shapes.py --scale``; tested on the box); ``U``
+        (eq. 8) scales with the kernel's amplitude (:func:`scale_params`), so a
+        ``u_threshold`` is left to the caller.
+
+        Raises:
+            ValueError: ``factor`` not a positive finite number.
+        """
+        f = check_number(factor, "ExploreConfig.scaled: factor", lo=0.0, lo_open=True)
+
+        def mul(v):
+            if v is None:
+                return None
+            if isinstance(v, (tuple, list)):
+                return tuple(float(x) * f for x in v)
+            return float(v) * f
+
+        changes = {name: mul(getattr(self, name)) for name in self.LENGTH_FIELDS}
+        changes["normal_magnitude"] = self.normal_magnitude / f
+        changes["free_slope"] = self.free_slope / f
+        changes["length_unit"] = self.length_unit * f
+        return dataclasses.replace(self, **changes)
 
     def __post_init__(self):
         c = functools.partial(_check, "ExploreConfig")
@@ -327,12 +452,13 @@ class ExploreConfig:
             c("prior_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0)
         for d in self.free_offsets or ():
             c("free_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0)
-        c("free_slope", self.free_slope, lo=0.0, lo_open=True, hi=1e4)
+        c("free_slope", self.free_slope, lo=0.0, lo_open=True, hi=1e6)
+        c("length_unit", self.length_unit, lo=1e-4, hi=1e4)
         check_vector(self.start_direction, "ExploreConfig.start_direction", nonzero=True)
         check_vector(self.start_offset, "ExploreConfig.start_offset")
         if self.model not in MODELS:
             raise ValueError(f"ExploreConfig.model must be one of {MODELS}, got {self.model!r}")
-        spec = model_spec(self.model)
+        spec = self.spec
         # a model that senses normals records them unless the config asks for a mode itself
         if spec.normals is not None and self.normals == "none":
             object.__setattr__(self, "normals", spec.normals)
@@ -346,8 +472,9 @@ class ExploreConfig:
 
     @property
     def spec(self) -> ModelSpec:
-        """The :class:`ModelSpec` of ``model`` with ``free_offsets`` applied."""
-        spec = model_spec(self.model)
+        """The :class:`ModelSpec` of ``model`` at ``length_unit``, with ``free_offsets``
+        applied."""
+        spec = model_spec(self.model).scaled(self.length_unit)
         if self.free_offsets is not None:
             spec = dataclasses.replace(spec, free_offsets=tuple(self.free_offsets))
         return spec

@@ -188,7 +188,9 @@ def start_ray(shape: Shape, direction, offset, margin: float):
     d = jnp.asarray(direction)
     d = d / jnp.linalg.norm(d)
     centre = bounds.mean(0) + jnp.asarray(offset, d.dtype)
-    reach = 0.5 * jnp.linalg.norm(bounds[1] - bounds[0]) + 0.1
+    # half the bounds' diagonal plus half the margin (0.1 m at the default 0.2): scales with
+    # the object and the config
+    reach = 0.5 * jnp.linalg.norm(bounds[1] - bounds[0]) + 0.5 * margin
     return centre - reach * d, d, reach
 
 

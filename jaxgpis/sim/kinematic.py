@@ -24,6 +24,7 @@ it, so local detail is not bought at the price of coverage.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -52,6 +53,7 @@ from jaxgpis.sim.explore_config import (  # noqa: F401  (public names of this mo
     ModelSpec,
     model_params,
     model_spec,
+    scale_params,
 )
 from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module since round 1)
     GreedyRun,
@@ -77,30 +79,52 @@ _MAX_WAYPOINTS = 512
 _MAX_IDLE_PLANS = 3  # plans in a row without travel before a run gives up ("stalled")
 
 
+@functools.lru_cache(maxsize=16)
+def _level_set_acquisition(length_unit: float) -> Acquisition:
+    """:func:`~jaxgpis.acquisition.surface_std` with its gradient floor (0.5 per metre at the
+    paper's scale) per ``length_unit``; one function per unit, so its jitted callers compile
+    once."""
+    if length_unit == 1.0:
+        return surface_std
+    return partial(surface_std, grad_floor=0.5 / length_unit)
+
+
 def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = variance) -> Policy:
-    """The policy of a strategy name, with its settings from ``cfg``."""
+    """The policy of a strategy name, with its settings from ``cfg`` (its own lengths --
+    the tabu radius and travel of failed targets, the coverage cost offset, the level-set
+    gradient floor -- at the paper's values times ``cfg.length_unit``)."""
+    u = cfg.length_unit
+    tabu = dict(tabu_radius=0.1 * u, tabu_travel=1.0 * u)
     if strategy == "greedy":
         return policies.Greedy(acquisition, plan_resolution=cfg.plan_resolution)
     if strategy == "global":
         return policies.GlobalPolicy(
-            acquisition, cfg.t_star, cfg.min_horizon, cfg.plan_resolution, cfg.spacing
+            acquisition, cfg.t_star, cfg.min_horizon, cfg.plan_resolution, cfg.spacing, **tabu
         )
     if strategy == "greedy_global":
         return policies.GreedyGlobal(
             acquisition, cfg.retarget_ratio, cfg.retarget_distance, cfg.plan_resolution
         )
     if strategy == "level_set":
+        level = _level_set_acquisition(u)
         return policies.GlobalPolicy(
-            surface_std,
+            level,
             cfg.t_star,
             cfg.min_horizon,
             cfg.plan_resolution,
             cfg.spacing,
             name="level_set",
+            **tabu,
         )
     if strategy == "coverage":
         return coverage.CoveragePolicy(
-            acquisition, cfg.t_star, cfg.min_horizon, cfg.plan_resolution, cfg.spacing
+            acquisition,
+            cfg.t_star,
+            cfg.min_horizon,
+            cfg.plan_resolution,
+            cfg.spacing,
+            d0=0.02 * u,
+            **tabu,
         )
     if strategy == "random_probe":
         return policies.RandomProbe()
@@ -283,10 +307,15 @@ class Run:
         Xp, mask = _padded(X, 512)
         Fp, fmask = _padded(F, 1024)
         dtype = self.state.dtype
-        prior = prior_fit(
-            jnp.asarray(Xp, dtype), jnp.asarray(mask), jnp.asarray(Fp, dtype), jnp.asarray(fmask)
-        )
         spec = cfg.spec
+        prior = prior_fit(
+            jnp.asarray(Xp, dtype),
+            jnp.asarray(mask),
+            jnp.asarray(Fp, dtype),
+            jnp.asarray(fmask),
+            jnp.asarray(cfg.free_slope, dtype),
+            jnp.asarray(spec.prior_fit_scale, dtype),
+        )
         # the gate's free space: the model's free rows, and the fit's own free points (the
         # path off the surface and the points out along the sensed normals)
         seen_free = (
@@ -357,7 +386,9 @@ class Run:
         if contact is not None:
             return contact
         centre = np.asarray(self.shape.bounds(margin=self.cfg.margin)).mean(0)
-        aim = _inside_point_near(self.shape, centre, self.state.dtype)
+        aim = _inside_point_near(
+            self.shape, centre, self.state.dtype, depth=0.01 * self.cfg.length_unit
+        )
         if aim is None:
             return None
         return self._approach(aim - centre + np.asarray(self.cfg.start_offset))
@@ -454,9 +485,11 @@ class Run:
             target = shape.sample_surface(1, int(self.rng.integers(1 << 31)))[0]
         else:
             v, n = plan.target, plan.normal
-            hit, t = ray_cast(shape, v + 0.2 * n, -n, max_distance=0.6)
+            # from 20 cm out along the estimated normal (times the run's length unit)
+            out = 0.2 * cfg.length_unit
+            hit, t = ray_cast(shape, v + out * n, -n, max_distance=3 * out)
             target = (
-                v + (0.2 - t) * n if hit else np.asarray(project_to_surface(shape, jnp.asarray(v)))
+                v + (out - t) * n if hit else np.asarray(project_to_surface(shape, jnp.asarray(v)))
             )
         n_true = np.asarray(shape.normal(jnp.asarray(target)))
         n_free = int(round((cfg.approach_length - cfg.free_min_distance) / cfg.spacing)) + 1
@@ -523,11 +556,13 @@ def _padded(X: np.ndarray, minimum: int = 64) -> tuple[np.ndarray, np.ndarray]:
     return out, np.arange(cap) < n
 
 
-def fit_prior_padded(X, mask, F, free_mask) -> priors.PriorParams:
+def fit_prior_padded(X, mask, F, free_mask, slope=10.0, scale=0.02) -> priors.PriorParams:
     """The simulator's prior fit: :func:`jaxgpis.priors.fit_prior` of padded contacts ``X``
-    and free points ``F`` with their validity masks (one program per padded size);
-    :data:`prior_fit` is its jitted form, which the runs call."""
-    return priors.fit_prior(X, mask, F, free_mask)
+    and free points ``F`` with their validity masks (one program per padded size), with the
+    prior's ``slope`` (1/m) and the Cauchy ``scale`` (m) of a run's config
+    (``ExploreConfig.free_slope``, ``ModelSpec.prior_fit_scale``); :data:`prior_fit` is its
+    jitted form, which the runs call."""
+    return priors.fit_prior(X, mask, F, free_mask, slope=slope, scale=scale)
 
 
 prior_fit = jax.jit(fit_prior_padded)
