@@ -56,3 +56,22 @@ def test_check_fails_on_a_changed_result_and_on_missing_markers(tmp_path, capsys
         assert "normals_bowl" in str(e)
     else:
         raise AssertionError("a README without the normals_bowl markers passed")
+
+
+def test_throughput_sections_of_separate_runs_keep_their_own_settings():
+    """``rollout_throughput.py --robot arm`` adds the arm's section to a file whose probe
+    section came from another run: the table has a row per robot, each robot's batches from
+    its own settings ("-" where it ran no such batch), and the line under it names both runs."""
+    data = json.loads((ROOT / "benchmarks" / "results" / "rollout_throughput.json").read_text())
+    probe = json.loads(json.dumps(data["results"]["probe"]))
+    probe["config"] = {**probe["config"], "batches": [1, 8], "duration": 2.0}
+    probe["mjx"] = [m for m in probe["mjx"] if m["batch"] in (1, 8)]
+    data["results"]["probe"] = probe
+    text = report.rollout_throughput({"rollout_throughput.json": data})
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines()[:4]}
+    probe_cells = rows["probe on a 0.2 m box"].split(" | ")
+    assert probe_cells[4:7] == ["-", "-", "-"]  # no batch 32, 64, 128 in its own run
+    arm = [r.split(" | ") for k, r in rows.items() if k.startswith("arm")]
+    assert len(arm) == 1 and "-" not in arm[0][2:7]
+    assert "probe on a 0.2 m box: 2 s runs, MJX vmap batches 1, 8" in text
+    assert "4 s runs, MJX vmap batches 1, 8, 32, 64, 128" in text
