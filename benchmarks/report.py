@@ -174,6 +174,90 @@ def shapes(res: dict, file: str = "shapes.json") -> str:
     return out
 
 
+def shapes_scale(res: dict, file: str = "shapes_x1.json", ref: str = "shapes_8m.json") -> str:
+    """The same configurations at another object scale (``benchmarks/shapes.py --scale``, every
+    length setting scaled to the object) next to the paper-scale runs: per object and
+    configuration, median Hausdorff (% of the diagonal) at 4 and 8 m (paper-scale metres of
+    travel), Chamfer at the last checkpoint, the travel to 5 %, and the largest difference of the
+    median Hausdorff over the common checkpoints."""
+    data, base = res[file], res[ref]
+    st = data["settings"]
+    scale = st.get("scale", 1.0)
+    cps = [t for t in st["checkpoints_m"] if t in base["settings"]["checkpoints_m"]]
+    by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
+    ref_by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in base["rows"]}
+    shown = [t for t in (4.0, 8.0) if t in cps]
+    last = cps[-1]
+    head = ["object", "configuration"]
+    for t in shown:
+        head += [f"H % at {t:g} m (paper scale / x{scale:g})"]
+    head += [f"C % at {last:g} m", "travel to H <= 5 %", "largest H difference (points)"]
+
+    def med(d, key, field):
+        r = d.get(key)
+        return None if r is None else r[field]["median"]
+
+    def reach(d, key):
+        r = d.get(key)
+        if r is None:
+            return "-"
+        v = r["travel_to_5pct_median_m"]
+        return "not reached" if v is None else f"{v:.2f} m"
+
+    rows = []
+    for obj in st["objects"]:
+        for pair in st["configs"]:
+            strat, model = pair.split(":")
+            if (obj, strat, model, last) not in ref_by:
+                continue
+            row = [obj, f"{strat} + {model}"]
+            for t in shown:
+                a = med(ref_by, (obj, strat, model, t), "hausdorff_pct")
+                b = med(by, (obj, strat, model, t), "hausdorff_pct")
+                row.append(f"{num(a, '{:.1f}')} / {num(b, '{:.1f}')}")
+            ca = med(ref_by, (obj, strat, model, last), "chamfer_pct")
+            cb = med(by, (obj, strat, model, last), "chamfer_pct")
+            row.append(f"{num(ca)} / {num(cb)}")
+            key = (obj, strat, model, None)
+            row.append(f"{reach(ref_by, key)} / {reach(by, key)}")
+            diffs = [
+                abs(a - b)
+                for t in cps
+                if (a := med(ref_by, (obj, strat, model, t), "hausdorff_pct")) is not None
+                and (b := med(by, (obj, strat, model, t), "hausdorff_pct")) is not None
+            ]
+            row.append(num(max(diffs), "{:.1f}") if diffs else "-")
+            rows.append(row)
+    missing = data.get("missing_runs", [])
+    what = (
+        f"objects at {scale:g} times the paper-scale size (the YCB scans at x{2.5 * scale:g}) "
+        f"with ExploreConfig().scaled({scale:g}); {len(st['objects'])} objects x "
+        f"{', '.join(st['configs'])} x {st['seeds']} seeds, {st['budget_m']:g} m of paper-scale "
+        f"travel ({scale * st['budget_m']:g} m real), metric meshes at "
+        f"{st['mesh_resolution']} cells, {st['hausdorff_samples']} surface samples, "
+        f"{st['dtype']}; medians over the seeds, each cell paper scale / this scale "
+        f"(`{ref}`); {len(missing)} runs missing"
+    )
+    out = table(head, rows) + "\n\n" + settings_line(data, file, what)
+    mine, theirs = data.get("targets", []), base.get("targets", [])
+    if mine:
+
+        def name(t):  # the target without its measured numbers
+            return t["target"].split(" (")[0]
+
+        ref_pass = {name(t): t["pass"] for t in theirs}
+        flips = [t for t in mine if name(t) in ref_pass and t["pass"] != ref_pass[name(t)]]
+        out += (
+            f"\n\nTargets for the recommended configuration at this scale: "
+            f"{sum(bool(t['pass']) for t in mine)} of {len(mine)} PASS (paper scale: "
+            f"{sum(bool(t['pass']) for t in theirs)} of {len(theirs)}); those that differ:"
+            + ("\n\n" + "\n".join(
+                f"- {'PASS' if t['pass'] else 'MISS'} here: {t['target']}" for t in flips
+            ) if flips else " none")
+        )  # fmt: skip
+    return out
+
+
 def shapes_fine(res: dict) -> str:
     """Thin walls (``benchmarks/shapes.py --final-resolution``): per object and configuration,
     Hausdorff at the last checkpoint on the usual metric meshes and the final model meshed
@@ -472,7 +556,9 @@ def rollout_throughput(res: dict) -> str:
     per wall second by batch size, compile time; the C loop's time shares."""
     data = res["rollout_throughput.json"]
     cfg, r = data["config"], data["results"]
-    batches = cfg["batches"]
+    # each robot's section may come from its own run (``--robot arm``): its own settings
+    own = {robot: r[robot].get("config", cfg) for robot in cfg["robots"]}
+    batches = sorted({b for c in own.values() for b in c["batches"]})
     head = ["scene", "C MuJoCo seq"] + [f"MJX batch {b}" for b in batches]
     head += ["compile (MJX)"]
     rows, shares = [], []
@@ -500,11 +586,21 @@ def rollout_throughput(res: dict) -> str:
         )
     shead = ["C loop: share of wall time", "mj_step", "1 kHz PD", "100 Hz IK calls"]
     shead += ["5 Hz GP calls", "Python glue", "one PD step"]
-    dtype = "float64" if cfg.get("x64") else "float32"
+    parts = []
+    for robot, c in own.items():
+        dtype = "float64" if c.get("x64") else "float32"
+        when = r[robot].get("started_utc", "")[:16].replace("T", " ")
+        load = r[robot].get("load_average_start")
+        parts.append(
+            f"{r[robot]['scene']}: {c['duration']:g} s runs, MJX vmap batches "
+            f"{', '.join(map(str, c['batches']))} vs {c['c_runs']} C MuJoCo runs one after "
+            f"another, {dtype}"
+            + (f", run {when} UTC" if when else "")
+            + (f" at load {load[0]:.1f}" if load else "")
+        )
     what = (
-        f"simulated seconds per wall second of {cfg['duration']:g} s runs, MJX vmap batches "
-        f"{', '.join(map(str, batches))} vs {cfg['c_runs']} C MuJoCo runs one after another "
-        f"(same controller); compile = lower + compile; {dtype}"
+        "simulated seconds per wall second (same controller in both loops; compile = lower + "
+        "compile); " + "; ".join(parts)
     )
     out = table(head, rows) + "\n\n" + table(shead, shares) + "\n\n"
     return out + settings_line(data, "rollout_throughput.json", what)
@@ -803,6 +899,7 @@ SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "shape_claims": (("shapes.json",), shape_claims),
     "shapes_fine": (("shapes_fine.json",), shapes_fine),
     "shapes_8m": (("shapes_8m.json",), lambda res: shapes(res, "shapes_8m.json")),
+    "shapes_x1": (("shapes_x1.json", "shapes_8m.json"), shapes_scale),
     "update_latency": (("update_latency.json",), update_latency),
     "update_scale": (("update_latency_scale.json",), update_scale),
     "extract_mesh": (("update_latency.json",), extract_mesh),
