@@ -1,4 +1,6 @@
-"""Why a batch of 128 MJX runs is slower per run than a batch of 32 (probe on the 0.2 m box).
+"""Why a batch of 128 MJX runs is slower per run than a batch of 32 (probe on the 0.2 m box;
+``--robot arm``: the 7-joint arm on the upright bowl of ``rollout_throughput.py``, batches 8 to
+128 and 128 as chunks of 8 and 32, into ``batch_scaling_arm.json``).
 
 Measured in one process, interleaved (the machine is shared; ratios within one run):
 
@@ -61,19 +63,30 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--reps", type=int, default=2)
-    ap.add_argument("--out", default="batch_scaling.json", help="file name under results/")
+    ap.add_argument("--out", default=None, help="file name under results/")
+    ap.add_argument("--robot", choices=("probe", "arm"), default="probe")
     args = ap.parse_args()
+    if args.out is None:
+        args.out = "batch_scaling.json" if args.robot == "probe" else "batch_scaling_arm.json"
     from mujoco import mjx
 
     from jaxgpis.shapes import Box
     from jaxgpis.sim.physics.config import RolloutConfig, stack_configs
-    from jaxgpis.sim.physics.mjx_loop import build_loop, rollout_fn
+    from jaxgpis.sim.physics.mjx_loop import build_loop, compiler_options, rollout_fn
     from jaxgpis.sim.physics.scene import make_scene
 
-    scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
-    base = RolloutConfig(duration=args.duration)
+    if args.robot == "probe":
+        scene = make_scene(Box(size=(0.2, 0.2, 0.2)), probe_start=(0.16, 0.0, 0.0))
+        base = RolloutConfig(duration=args.duration)
+        variants = [(32, None), (64, None), (128, None), (128, 32), (128, 64)]
+    else:  # the arm scene and config of rollout_throughput.py
+        from rollout_throughput import _scene_and_config
+
+        scene, base, _ = _scene_and_config("arm", args.duration)
+        variants = [(8, None), (32, None), (64, None), (128, None), (128, 8), (128, 32)]
     bench = Bench(
         "batch_scaling",
+        robot=args.robot,
         duration=args.duration,
         reps=args.reps,
         caches=cache_sizes(),
@@ -90,7 +103,6 @@ def main() -> None:
         c = stack_configs(cs).resolved(scene)
         return jax.tree.map(lambda a: jnp.asarray(a, "int32" if a.dtype.kind == "i" else float), c)
 
-    variants = [(32, None), (64, None), (128, None), (128, 32), (128, 64)]
     compiled = {}
     for b, ch in variants:
         f, d0 = rollout_fn(scene, base, batched=True, chunk=ch)
@@ -109,7 +121,8 @@ def main() -> None:
             d = jax.lax.scan(lambda d, _: (mjx.step(m, d), None), d, None, length=n_steps)[0]
             return jnp.sum(d.qpos) + jnp.sum(d.qvel)
 
-        f = jax.jit(jax.vmap(run))
+        # the options the loop itself is compiled with (the arm's deep chain on CPU)
+        f = jax.jit(jax.vmap(run), compiler_options=compiler_options(scene, batched=True))
         _, _, exe = compile_seconds(f, d0)
         jax.block_until_ready(exe(d0))
         return exe, d0
