@@ -22,6 +22,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ from jaxgpis.io import (
     read_jsonl,
     remove_stale_temporaries,
 )
-from jaxgpis.sim.kinematic import MODELS, RECOMMENDED_MODEL, STRATEGIES
+from jaxgpis.sim.kinematic import MODELS, RECOMMENDED_MODEL, REFERENCE_DIAGONAL, STRATEGIES
 
 PHYSICS = ("ideal", "mjx", "c")
 PRIMITIVES = {  # name: (constructor argument names, example)
@@ -148,10 +149,6 @@ def _require_out(ap: argparse.ArgumentParser, out: Path) -> None:
 
 # ---------------------------------------------------------------------------------------------
 # explore
-
-
-#: the bounding-box diagonal (m) the default lengths are made for: the paper's box
-REFERENCE_DIAGONAL = 0.75
 
 
 def scale_arg(text: str) -> float | str:
@@ -313,18 +310,20 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
         append_jsonl(args.out / RUN_LOG, experiments.checkpoint_record(strat, seed, row))
 
     t0 = time.perf_counter()
-    results = experiments.compare(
-        shape,
-        strategies,
-        args.budget,
-        seeds,
-        not args.quiet,
-        done,
-        finished,
-        explore_fn=explore_fn if physics is not None else None,
-        on_checkpoint=checkpoint if physics is None else None,
-        **over,
-    )
+    with warnings.catch_warnings():  # the CLI said it already (_length_scale), once
+        warnings.filterwarnings("ignore", "explore: the object's diagonal", UserWarning)
+        results = experiments.compare(
+            shape,
+            strategies,
+            args.budget,
+            seeds,
+            not args.quiet,
+            done,
+            finished,
+            explore_fn=explore_fn if physics is not None else None,
+            on_checkpoint=checkpoint if physics is None else None,
+            **over,
+        )
     end = args.budget
     if physics is not None:  # a physics run may slide less than its budget
         end = min([args.budget] + [float(r.travel[-1]) for r in results.values() if len(r.travel)])

@@ -10,6 +10,7 @@ deterministic run of a scaled box is the scaled run. The benchmark (``benchmarks
 """
 
 import dataclasses
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -165,3 +166,17 @@ def test_ycb_band_follows_the_scale():
     assert BAND_PER_SCALE * 2.5 == pytest.approx(0.02)  # the scans' band at the benchmark size
     with pytest.raises(ValueError, match="band"):
         shapes.ycb("013_apple", scale=1.0, band=-1.0)
+
+
+def test_explore_warns_when_the_object_does_not_fit_its_lengths():
+    """The paper's lengths on a 12 cm box: a warning that names the fix; the same box with the
+    scaled config, and the paper's box with the defaults: none."""
+    small = shapes.Box(size=(0.08, 0.08, 0.04))  # diagonal 0.12 m
+    kw = dict(budget=0.05, key=0, mesh_resolution=8, hausdorff_samples=50, checkpoints=(0.05,))
+    with pytest.warns(UserWarning, match=r"ExploreConfig\(\)\.scaled\(0\.16\)"):
+        kinematic.explore(small, "random_probe", **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        cfg = ExploreConfig(mesh_resolution=8, hausdorff_samples=50).scaled(0.16)
+        kinematic.explore(small, "random_probe", budget=0.01, key=0, config=cfg)
+        kinematic.explore(shapes.Box(), "random_probe", **kw)

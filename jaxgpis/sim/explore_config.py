@@ -27,6 +27,7 @@ __all__ = [
     "ModelSpec",
     "RECOMMENDED_MODEL",
     "RECOMMENDED_STRATEGY",
+    "REFERENCE_DIAGONAL",
     "STRATEGIES",
     "ExploreConfig",
     "ExploreResult",
@@ -49,6 +50,10 @@ MODELS = ("paper", "prior", "free", "prior_free", "multiscale", "sensed")
 #: targets are checked for it): what ``kinematic.explore(shape)`` runs when no strategy is named
 RECOMMENDED_MODEL = "prior"
 RECOMMENDED_STRATEGY = "global"
+#: the bounding-box diagonal (m) of the objects the default lengths are made for (the paper's
+#: box); ``explore`` warns when an object is more than twice or less than half of it times
+#: ``ExploreConfig.length_unit``
+REFERENCE_DIAGONAL = 0.75
 
 
 @dataclasses.dataclass(frozen=True)

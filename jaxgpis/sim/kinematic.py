@@ -27,6 +27,7 @@ import dataclasses
 import functools
 import math
 import time
+import warnings
 from collections.abc import Callable
 from functools import partial
 from typing import Any
@@ -47,6 +48,7 @@ from jaxgpis.sim.explore_config import (  # noqa: F401  (public names of this mo
     MODELS,
     RECOMMENDED_MODEL,
     RECOMMENDED_STRATEGY,
+    REFERENCE_DIAGONAL,
     STRATEGIES,
     ExploreConfig,
     ExploreResult,
@@ -630,6 +632,24 @@ def drive(run: Run, rec: Recorder, policy: Policy, p: np.ndarray) -> str:
     return "ok"
 
 
+def _warn_if_out_of_scale(shape: Shape, cfg: ExploreConfig) -> None:
+    """A ``UserWarning`` when the object is more than twice or less than half the size its
+    lengths are made for (:data:`REFERENCE_DIAGONAL` times ``cfg.length_unit``): the paper's
+    kernel length scale and sample spacing on a 10 cm object see one blob."""
+    diag = float(shape.characteristic_size)
+    made_for = REFERENCE_DIAGONAL * cfg.length_unit
+    if 0.5 <= diag / made_for <= 2.0:
+        return
+    warnings.warn(
+        f"explore: the object's diagonal is {diag:.3g} m, {diag / made_for:.2g} x the "
+        f"{made_for:.3g} m this config's lengths are made for (kernel length scale, sample "
+        "spacing, step length): pass config=ExploreConfig().scaled("
+        f"{diag / REFERENCE_DIAGONAL:.3g}) (and scale budget alike) to scale them to the object",
+        UserWarning,
+        stacklevel=3,
+    )
+
+
 def explore(
     shape: Shape,
     strategy: str | Policy | None = None,
@@ -683,6 +703,7 @@ def explore(
     if not (budget > 0 and math.isfinite(budget)):
         raise ValueError(f"budget must be a positive number of metres, got {budget}")
     cfg = dataclasses.replace(config or ExploreConfig(), **overrides)
+    _warn_if_out_of_scale(shape, cfg)
     # the prior model starts as the paper's GPIS and switches at its first prior fit
     params = params or cfg.spec.start_params
     policy = make_policy(strategy, cfg, acquisition) if isinstance(strategy, str) else strategy
