@@ -449,16 +449,17 @@ class ExploreConfig:
         if self.u_threshold is not None:
             c("u_threshold", self.u_threshold, lo=0.0)
         c("hausdorff_samples", self.hausdorff_samples, lo=10, hi=1_000_000, integer=True)
-        c("margin", self.margin, lo=0.0, hi=10.0)
+        c("length_unit", self.length_unit, lo=1e-4, hi=1e4)
+        u = self.length_unit  # the bounds on lengths below scale with it
+        c("margin", self.margin, lo=0.0, hi=10.0 * u)
         c("normal_magnitude", self.normal_magnitude, lo=0.0, lo_open=True)
         c("prior_refit_distance", self.prior_refit_distance, lo=0.0, lo_open=True)
         c("prior_min_contacts", self.prior_min_contacts, lo=4, integer=True)
         for d in self.prior_offsets:
-            c("prior_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0)
+            c("prior_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0 * u)
         for d in self.free_offsets or ():
-            c("free_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0)
-        c("free_slope", self.free_slope, lo=0.0, lo_open=True, hi=1e6)
-        c("length_unit", self.length_unit, lo=1e-4, hi=1e4)
+            c("free_offsets[i]", d, lo=0.0, lo_open=True, hi=1.0 * u)
+        c("free_slope", self.free_slope, lo=0.0, lo_open=True, hi=1e4 / u)
         check_vector(self.start_direction, "ExploreConfig.start_direction", nonzero=True)
         check_vector(self.start_offset, "ExploreConfig.start_offset")
         if self.model not in MODELS:
