@@ -108,6 +108,12 @@ def settings_line(data: dict, file: str, what: str) -> str:
 # sections
 
 
+def _rows_by_key(data: dict) -> dict[tuple, dict]:
+    """A shapes summary's rows by ``(object, strategy, model, travel)`` (travel None: the
+    row of per-run values)."""
+    return {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
+
+
 def shapes(res: dict, file: str = "shapes.json") -> str:
     """Shape accuracy (``benchmarks/shapes.py``): per object, strategy and model, Hausdorff (% of
     the bounding-box diagonal) at the checkpoints, Chamfer and U at the last, travel to 5 %.
@@ -115,7 +121,7 @@ def shapes(res: dict, file: str = "shapes.json") -> str:
     data = res[file]
     st = data["settings"]
     cps = st["checkpoints_m"]
-    by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
+    by = _rows_by_key(data)
 
     def cell(s, fmt="{:.1f}"):
         return med_range(s["median"], s["min"], s["max"], s["n"], fmt)
@@ -184,8 +190,8 @@ def shapes_scale(res: dict, file: str = "shapes_x1.json", ref: str = "shapes_8m.
     st = data["settings"]
     scale = st.get("scale", 1.0)
     cps = [t for t in st["checkpoints_m"] if t in base["settings"]["checkpoints_m"]]
-    by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
-    ref_by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in base["rows"]}
+    by = _rows_by_key(data)
+    ref_by = _rows_by_key(base)
     shown = [t for t in (4.0, 8.0) if t in cps]
     last = cps[-1]
     head = ["object", "configuration"]
@@ -211,21 +217,21 @@ def shapes_scale(res: dict, file: str = "shapes_x1.json", ref: str = "shapes_8m.
             if (obj, strat, model, last) not in ref_by:
                 continue
             row = [obj, f"{strat} + {model}"]
+            h = {  # median Hausdorff: (paper scale, this scale)
+                t: (
+                    med(ref_by, (obj, strat, model, t), "hausdorff_pct"),
+                    med(by, (obj, strat, model, t), "hausdorff_pct"),
+                )
+                for t in cps
+            }
             for t in shown:
-                a = med(ref_by, (obj, strat, model, t), "hausdorff_pct")
-                b = med(by, (obj, strat, model, t), "hausdorff_pct")
-                row.append(f"{num(a, '{:.1f}')} / {num(b, '{:.1f}')}")
+                row.append(f"{num(h[t][0], '{:.1f}')} / {num(h[t][1], '{:.1f}')}")
             ca = med(ref_by, (obj, strat, model, last), "chamfer_pct")
             cb = med(by, (obj, strat, model, last), "chamfer_pct")
             row.append(f"{num(ca)} / {num(cb)}")
             key = (obj, strat, model, None)
             row.append(f"{reach(ref_by, key)} / {reach(by, key)}")
-            diffs = [
-                abs(a - b)
-                for t in cps
-                if (a := med(ref_by, (obj, strat, model, t), "hausdorff_pct")) is not None
-                and (b := med(by, (obj, strat, model, t), "hausdorff_pct")) is not None
-            ]
+            diffs = [abs(a - b) for a, b in h.values() if a is not None and b is not None]
             row.append(num(max(diffs), "{:.1f}") if diffs else "-")
             rows.append(row)
     missing = data.get("missing_runs", [])
@@ -265,7 +271,7 @@ def shapes_fine(res: dict) -> str:
     data = res["shapes_fine.json"]
     st = data["settings"]
     last = st["checkpoints_m"][-1]
-    by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
+    by = _rows_by_key(data)
     pairs = [tuple(c.split(":")) for c in st["configs"]]
 
     def cell(s, fmt="{:.1f}"):
@@ -318,7 +324,7 @@ def shape_claims(res: dict) -> str:
     data = res["shapes.json"]
     st = data["settings"]
     cps = [t for t in st["checkpoints_m"] if t >= 1.0]
-    by = {(r["object"], r["strategy"], r["model"], r.get("travel")): r for r in data["rows"]}
+    by = _rows_by_key(data)
     rec = st.get("recommended", {})
     rec_pair = (rec.get("strategy"), rec.get("model"))
     pairs = [tuple(c.split(":")) for c in st.get("configs", [])] or [

@@ -28,7 +28,13 @@ def variance(state: GPISState, x: jax.Array) -> jax.Array:
     return gpis.variance(state, x)
 
 
-def surface_std(state: GPISState, x: jax.Array, grad_floor: float = 0.5) -> jax.Array:
+#: ``surface_std``'s default gradient floor (1/m)
+SURFACE_STD_GRAD_FLOOR = 0.5
+
+
+def surface_std(
+    state: GPISState, x: jax.Array, grad_floor: float = SURFACE_STD_GRAD_FLOOR
+) -> jax.Array:
     """Level-set position uncertainty ``a(x) = sqrt(V_F(x)) / max(|grad mu_F(x)|, g0)`` (m).
 
     Near the estimated surface the zero level set moves by ``delta = -f / |grad mu|`` when the

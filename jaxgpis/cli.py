@@ -18,6 +18,7 @@ anything is computed; the output folder is checked for writing first.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -36,7 +37,13 @@ from jaxgpis.io import (
     read_jsonl,
     remove_stale_temporaries,
 )
-from jaxgpis.sim.kinematic import MODELS, RECOMMENDED_MODEL, REFERENCE_DIAGONAL, STRATEGIES
+from jaxgpis.sim.kinematic import (
+    MODELS,
+    RECOMMENDED_MODEL,
+    REFERENCE_DIAGONAL,
+    STRATEGIES,
+    size_mismatch,
+)
 
 PHYSICS = ("ideal", "mjx", "c")
 PRIMITIVES = {  # name: (constructor argument names, example)
@@ -167,8 +174,8 @@ def _length_scale(ap, args, shape) -> float:
         _log(f"--scale auto: the object's diagonal is {diag:.3g} m: lengths x {f:.3g}", args.quiet)
         return f
     f = float(args.scale)
-    ratio = diag / (REFERENCE_DIAGONAL * f)
-    if not 0.5 <= ratio <= 2.0:
+    ratio = size_mismatch(diag, f)
+    if ratio is not None:
         _log(
             f"warning: the object's diagonal is {diag:.3g} m, {ratio:.2g} x the "
             f"{REFERENCE_DIAGONAL * f:.3g} m the run's lengths (kernel length scale, sample "
@@ -195,13 +202,12 @@ def _explore_config(ap, args, scale: float = 1.0) -> dict:
         over["model"] = RECOMMENDED_MODEL
     try:
         cfg = ExploreConfig(**over)
-        if scale != 1.0:
+        if scale != 1.0:  # what scaled() changes, but the checkpoint spacing (metres typed)
             scaled = cfg.scaled(scale)
-            base = ExploreConfig()
-            for f in (*ExploreConfig.LENGTH_FIELDS, "normal_magnitude", "free_slope"):
-                if getattr(scaled, f) != getattr(base, f) and f != "checkpoint":
-                    over[f] = getattr(scaled, f)
-            over["length_unit"] = scaled.length_unit
+            for field in dataclasses.fields(cfg):
+                name = field.name
+                if name != "checkpoint" and getattr(scaled, name) != getattr(cfg, name):
+                    over[name] = getattr(scaled, name)
             ExploreConfig(**over)
     except (TypeError, ValueError) as e:
         ap.error(str(e))

@@ -34,6 +34,7 @@ __all__ = [
     "model_params",
     "model_spec",
     "scale_params",
+    "size_mismatch",
 ]
 
 STRATEGIES = (
@@ -54,6 +55,14 @@ RECOMMENDED_STRATEGY = "global"
 #: box); ``explore`` warns when an object is more than twice or less than half of it times
 #: ``ExploreConfig.length_unit``
 REFERENCE_DIAGONAL = 0.75
+
+
+def size_mismatch(diagonal: float, length_unit: float = 1.0) -> float | None:
+    """``diagonal / (REFERENCE_DIAGONAL * length_unit)`` where an object of this bounding-box
+    diagonal (m) is more than twice or less than half the size the lengths are made for, else
+    None (it fits)."""
+    ratio = float(diagonal) / (REFERENCE_DIAGONAL * float(length_unit))
+    return None if 0.5 <= ratio <= 2.0 else ratio
 
 
 @dataclasses.dataclass(frozen=True)

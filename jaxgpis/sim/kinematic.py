@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgpis import gpis, metrics, priors, surface
-from jaxgpis.acquisition import Acquisition, surface_std, variance
+from jaxgpis.acquisition import SURFACE_STD_GRAD_FLOOR, Acquisition, surface_std, variance
 from jaxgpis.gpis import GPISParams
 from jaxgpis.shapes import Shape
 from jaxgpis.sim import ideal
@@ -56,6 +56,7 @@ from jaxgpis.sim.explore_config import (  # noqa: F401  (public names of this mo
     model_params,
     model_spec,
     scale_params,
+    size_mismatch,
 )
 from jaxgpis.sim.ideal import (  # noqa: F401  (public names of this module since round 1)
     GreedyRun,
@@ -83,12 +84,12 @@ _MAX_IDLE_PLANS = 3  # plans in a row without travel before a run gives up ("sta
 
 @functools.lru_cache(maxsize=16)
 def _level_set_acquisition(length_unit: float) -> Acquisition:
-    """:func:`~jaxgpis.acquisition.surface_std` with its gradient floor (0.5 per metre at the
-    paper's scale) per ``length_unit``; one function per unit, so its jitted callers compile
-    once."""
+    """:func:`~jaxgpis.acquisition.surface_std` with its gradient floor (per metre, at the
+    paper's scale by default) per ``length_unit``; one function per unit, so its jitted
+    callers compile once."""
     if length_unit == 1.0:
         return surface_std
-    return partial(surface_std, grad_floor=0.5 / length_unit)
+    return partial(surface_std, grad_floor=SURFACE_STD_GRAD_FLOOR / length_unit)
 
 
 def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = variance) -> Policy:
@@ -96,7 +97,8 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
     the tabu radius and travel of failed targets, the coverage cost offset, the level-set
     gradient floor -- at the paper's values times ``cfg.length_unit``)."""
     u = cfg.length_unit
-    tabu = dict(tabu_radius=0.1 * u, tabu_travel=1.0 * u)
+    G = policies.GlobalPolicy  # its own defaults are the paper-scale values
+    tabu = dict(tabu_radius=G.tabu_radius * u, tabu_travel=G.tabu_travel * u)
     if strategy == "greedy":
         return policies.Greedy(acquisition, plan_resolution=cfg.plan_resolution)
     if strategy == "global":
@@ -125,7 +127,7 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
             cfg.min_horizon,
             cfg.plan_resolution,
             cfg.spacing,
-            d0=0.02 * u,
+            d0=coverage.CoveragePolicy.d0 * u,
             **tabu,
         )
     if strategy == "random_probe":
@@ -196,7 +198,13 @@ class Recorder:
         return thr is not None and np.isfinite(U) and U < thr
 
 
-def _inside_point_near(shape: Shape, c: np.ndarray, dtype, depth: float = 0.01):
+#: how far inside the object (m, at the paper's scale) the re-aimed approach goes
+_INSIDE_DEPTH = 0.01
+#: how far out along the estimated normal (m, at the paper's scale) a touch's ray starts
+_TOUCH_RAY_START = 0.2
+
+
+def _inside_point_near(shape: Shape, c: np.ndarray, dtype, depth: float = _INSIDE_DEPTH):
     """A point of the object near ``c``: the nearest of 2000 surface samples, then ``depth``
     (m) inwards along its normal (or 30 % of it, for thin walls) where that is inside; None
     where no such point is found. (Sampling rather than projecting along the SDF's gradient,
@@ -389,7 +397,7 @@ class Run:
             return contact
         centre = np.asarray(self.shape.bounds(margin=self.cfg.margin)).mean(0)
         aim = _inside_point_near(
-            self.shape, centre, self.state.dtype, depth=0.01 * self.cfg.length_unit
+            self.shape, centre, self.state.dtype, depth=_INSIDE_DEPTH * self.cfg.length_unit
         )
         if aim is None:
             return None
@@ -487,8 +495,7 @@ class Run:
             target = shape.sample_surface(1, int(self.rng.integers(1 << 31)))[0]
         else:
             v, n = plan.target, plan.normal
-            # from 20 cm out along the estimated normal (times the run's length unit)
-            out = 0.2 * cfg.length_unit
+            out = _TOUCH_RAY_START * cfg.length_unit
             hit, t = ray_cast(shape, v + out * n, -n, max_distance=3 * out)
             target = (
                 v + (out - t) * n if hit else np.asarray(project_to_surface(shape, jnp.asarray(v)))
@@ -637,12 +644,13 @@ def _warn_if_out_of_scale(shape: Shape, cfg: ExploreConfig) -> None:
     lengths are made for (:data:`REFERENCE_DIAGONAL` times ``cfg.length_unit``): the paper's
     kernel length scale and sample spacing on a 10 cm object see one blob."""
     diag = float(shape.characteristic_size)
-    made_for = REFERENCE_DIAGONAL * cfg.length_unit
-    if 0.5 <= diag / made_for <= 2.0:
+    ratio = size_mismatch(diag, cfg.length_unit)
+    if ratio is None:
         return
     warnings.warn(
-        f"explore: the object's diagonal is {diag:.3g} m, {diag / made_for:.2g} x the "
-        f"{made_for:.3g} m this config's lengths are made for (kernel length scale, sample "
+        f"explore: the object's diagonal is {diag:.3g} m, {ratio:.2g} x the "
+        f"{REFERENCE_DIAGONAL * cfg.length_unit:.3g} m this config's lengths are made for "
+        "(kernel length scale, sample "
         "spacing, step length): pass config=ExploreConfig().scaled("
         f"{diag / REFERENCE_DIAGONAL:.3g}) (and scale budget alike) to scale them to the object",
         UserWarning,
