@@ -277,10 +277,29 @@ def fit_prior(
             raise ValueError("contact points must be finite")
         if not np.all(np.isfinite(np.asarray(free)[np.asarray(free_mask)])):
             raise ValueError("free-space points must be finite")
+        # eager calls: pad to a power-of-two number of rows (masked), so that fits of growing
+        # data compile once per bucket instead of once per size (the fit is 2-3 s to compile)
+        X, mask = _bucketed(X, mask)
+        free, free_mask = _bucketed(free, free_mask)
     hyper = jnp.asarray(
         [slope, m0, scale, free_weight, axes_weight, eps_weight, max_axes_factor], dt
     )
     return _fit_jit(X, mask, free, free_mask, hyper, iters=iters, ellipsoid=ellipsoid)
+
+
+def _bucketed(P: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(P, mask)`` padded to ``max(16, 2^k)`` rows with copies of a valid row (masked out,
+    finite: a masked NaN would still poison the sums)."""
+    k = P.shape[0]
+    size = max(16, 1 << max(0, (k - 1).bit_length()))
+    if size == k:
+        return P, mask
+    m = np.asarray(mask)
+    fill = P[int(np.argmax(m))] if m.any() else jnp.zeros(3, P.dtype)
+    P = jnp.concatenate(
+        [jnp.where(jnp.asarray(m)[:, None], P, fill), jnp.tile(fill, (size - k, 1))]
+    )
+    return P, jnp.concatenate([jnp.asarray(m), jnp.zeros(size - k, bool)])
 
 
 def _fit_impl(X, mask, free, free_mask, hyper, *, iters: int, ellipsoid: bool) -> PriorParams:

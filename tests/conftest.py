@@ -144,19 +144,26 @@ def pytest_unconfigure(config):
 #: hands whole files to the two xdist workers in collection order (``--dist loadfile``), so a
 #: long file collected last would run alone at the end (measured: 15.7 min with the shape
 #: claims, alphabetically late, running last; longest-first is the classic fix)
-LONGEST_FIRST = (
-    "test_shape_claims.py",
-    "test_physics_policy.py",
-    "test_models.py",
-    "test_examples.py",
-    "test_physics_defaults.py",
-    "test_physics_guards.py",
-    "test_kinematic.py",
-    "test_readme.py",
-    "test_normal_finding.py",
-    "test_rollout_batch.py",
-    "test_normal_steps.py",
-    "test_sharding.py",
+LONGEST_FIRST = (  # measured 2026-12-18 (--durations=0, seconds per file on one worker)
+    "test_shape_claims.py",  # 112
+    "test_gpis_prior.py",  # 74
+    "test_priors.py",  # 65
+    "test_gpis.py",  # 63
+    "test_kinematic.py",  # 56
+    "test_cli.py",  # 48
+    "test_scaling.py",  # 48
+    "test_models.py",  # 47
+    "test_physics_defaults.py",  # 44
+    "test_physics_policy.py",  # 40
+    "test_physics_guards.py",  # 40
+    "test_learn.py",  # 40
+    "test_rollout_batch.py",  # 35
+    "test_gradient_obs.py",  # 31
+    "test_shapes_mesh.py",  # 31
+    "test_readme.py",  # 29
+    "test_add_with_jets.py",  # 23
+    "test_streaming.py",  # 21
+    "test_sharding.py",  # 20
 )
 
 

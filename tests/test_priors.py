@@ -162,6 +162,20 @@ def test_fit_mask_ignores_padding_and_free_hinge_pushes_out():
     assert np.all(np.asarray(d) >= -2e-3)
 
 
+def test_eager_fits_of_growing_data_compile_once_per_bucket():
+    """Eager fits pad to a power-of-two number of rows (masked): 100, 110 and 120 contacts
+    are one program (128 rows), and the padded fit is the fit of the data (the same axes as
+    the 120 points with 8 masked far-away rows of the test above)."""
+    X = ellipsoid_samples(120, np.array([0.2, 0.1, 0.1]), np.eye(3), np.zeros(3), seed=3)
+    before = priors._fit_jit._cache_size()
+    fits = [fit_prior(X[:n], ellipsoid=True, iters=12) for n in (100, 110, 120)]
+    assert priors._fit_jit._cache_size() == before + 1
+    pad = np.vstack([X, np.full((8, 3), 9.0)])
+    ref = fit_prior(pad, np.arange(128) < 120, ellipsoid=True, iters=12)
+    np.testing.assert_allclose(np.asarray(fits[2].axes), np.asarray(ref.axes), rtol=1e-6)
+    assert not np.allclose(np.asarray(fits[0].axes), np.asarray(fits[2].axes), rtol=1e-9)
+
+
 def test_fit_is_jittable_with_fixed_capacity():
     X = ellipsoid_samples(64, np.array([0.2, 0.1, 0.15]), ROT, np.zeros(3))
     mask = np.arange(64) < 50

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from jaxgpis.shapes import Box, Mesh, mesh_grid
+from jaxgpis.shapes import Box, Mesh, Sphere, mesh_grid
 from jaxgpis.shapes.triangles import frame_dist2, frame_table
 from jaxgpis.sim import ideal
 from tests.test_shapes_base import POS, padded
@@ -97,6 +97,44 @@ def test_shapes_are_pytrees_with_tables_as_arguments():
     assert all(u is v for u, v in zip(jax.tree.leaves(moved), leaves, strict=True))
     box = Box(size=(0.3, 0.2, 0.1), position=POS)
     assert float(f(box, x)) == pytest.approx(0.15, abs=1e-12) and len(traces) == 2
+
+
+def test_equal_closed_form_shapes_share_a_program_and_different_ones_do_not():
+    """Two ``Box()`` built apart compare equal as pytree metadata, so a sweep that builds its
+    shape per run traces each program once; any field that differs (size, position, rotation,
+    another class) is a new program with its own answer; meshes stay per instance."""
+    traces = []
+
+    @jax.jit
+    def f(shape, p):
+        traces.append(type(shape).__name__)
+        return shape.sdf(p)
+
+    x = jnp.asarray([0.4, 0.05, 0.02])
+    assert float(f(Box(), x)) == pytest.approx(0.4 - 0.25, abs=1e-12)
+    assert float(f(Box(), x)) == pytest.approx(0.15, abs=1e-12) and len(traces) == 1
+    cases = [
+        (Box(size=(0.6, 0.5, 0.25)), 0.4 - 0.3),
+        (Box(position=(0.1, 0.0, 0.0)), 0.4 - 0.1 - 0.25),
+        (Box(rotation=np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])), 0.4 - 0.25),
+        (Sphere(radius=0.25), float(np.linalg.norm(np.asarray(x))) - 0.25),
+    ]
+    for k, (shape, want) in enumerate(cases):
+        assert float(f(shape, x)) == pytest.approx(want, abs=1e-9), shape
+        assert len(traces) == 2 + k
+    # the rotated box sees x's y along its x: ask a point where the two differ
+    y = jnp.asarray([0.05, 0.4, 0.02])
+    rotated = cases[2][0]
+    assert float(f(rotated, y)) == pytest.approx(0.4 - 0.25, abs=1e-9)
+    assert float(f(Box(), y)) == pytest.approx(0.4 - 0.25, abs=1e-9)  # square footprint: same
+    tall = Box(size=(0.5, 0.3, 0.25))
+    assert float(f(tall, y)) == pytest.approx(0.4 - 0.15, abs=1e-9)
+    n = len(traces)
+    copy = jax.tree.map(lambda v: v, GBOX)
+    f(GBOX, x), f(copy, x)
+    assert len(traces) == n + 1  # a mesh and its unflattened copy: one program
+    f(GBOX.posed(position=GBOX.position, rotation=GBOX.rotation), x)
+    assert len(traces) == n + 2  # an equal mesh made apart: its own program (by identity)
 
 
 def test_simulator_programs_capture_no_tables():

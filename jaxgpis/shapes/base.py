@@ -126,15 +126,52 @@ def _normal_many(shape: Shape, X: jax.Array, batch: int | None) -> jax.Array:
 class _Aux:
     """The static half of a shape's pytree: the instance's host-side state.
 
-    Equal (and hashing) by identity, so that a jitted function compiles once per shape instance,
-    as it did when shapes were static arguments; every copy unflattened from the tree (under
-    ``jit`` the tracer-holding instances) carries the same token.
+    Two closed-form shapes with equal fields (``Box()`` and another ``Box()``) have equal auxes,
+    so a jitted function traces and compiles once for both: a sweep that builds the same shape
+    per run does not recompile every program of the run. A state with anything else (a mesh's
+    tables, caches, more than :data:`_VALUE_KEY_MAX` numbers in an array) is equal only to
+    itself (identity, as when shapes were static arguments). Every copy unflattened from the
+    tree (under ``jit`` the tracer-holding instances) carries the same token.
     """
 
-    __slots__ = ("state", "keys")
+    __slots__ = ("state", "keys", "_key")
 
     def __init__(self, state: dict[str, Any], keys: tuple[str, ...]):
         self.state, self.keys = state, keys
+        self._key = _value_key(state)
+
+    def __eq__(self, other: object) -> bool:
+        if self is other:
+            return True
+        if not isinstance(other, _Aux) or self._key is None or other._key is None:
+            return False
+        return self.keys == other.keys and self._key == other._key
+
+    def __hash__(self) -> int:
+        return id(self) if self._key is None else hash((self.keys, self._key))
+
+
+#: the most numbers an array of a shape's state may hold for the shape to compare by value
+_VALUE_KEY_MAX = 64
+
+
+def _value_key(state: dict[str, Any]) -> tuple | None:
+    """A hashable key of a small state of plain values (numbers, strings, small arrays), or
+    None where any value is something else (then the shape compares by identity)."""
+    key = []
+    for name in sorted(state):
+        v = state[name]
+        if isinstance(v, np.ndarray):
+            if v.size > _VALUE_KEY_MAX or v.dtype.hasobject:
+                return None
+            key.append((name, "a", v.dtype.str, v.shape, v.tobytes()))
+        elif v is None or isinstance(v, (bool, int, float, complex, str)):
+            key.append((name, type(v).__name__, v))
+        elif isinstance(v, tuple) and all(isinstance(e, (bool, int, float, str)) for e in v):
+            key.append((name, "t", tuple((type(e).__name__, e) for e in v)))
+        else:
+            return None
+    return tuple(key)
 
 
 def nan_at_nan(x: jax.Array, value: jax.Array) -> jax.Array:
