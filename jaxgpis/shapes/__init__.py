@@ -19,8 +19,9 @@ a rotation matrix *world_from_body*; a world point ``x`` maps to the body frame 
   ``Mesh`` (exact point-triangle distances, sign from the generalised winding number; on large
   meshes exact within ``band`` of the surface and grid-interpolated farther away).
 * every shape is a pytree: a mesh's tables are its leaves (device arrays), everything else is
-  static (by identity of the instance), so jitted functions take shapes as arguments without
-  compiling the tables into their programs (``jaxgpis.sim`` does).
+  static (closed forms equal by value, meshes by identity of the instance), so jitted
+  functions take shapes as arguments without compiling the tables into their programs
+  (``jaxgpis.sim`` does).
 * ``sample_surface(n, key)`` runs on the host (numpy) and returns world points (n, 3), float64,
   uniformly distributed by area and deterministic given the key.
 * ``bounds(margin)`` is the exact world axis-aligned bounding box (2, 3); ``characteristic_size``

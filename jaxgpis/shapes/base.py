@@ -10,10 +10,12 @@ are shared by the primitives, the bowl and the mesh.
 
 Every shape is a pytree (each subclass is registered): the leaves are the arrays a subclass lists
 in ``_host_leaves`` (a mesh's tables; none for the closed forms), as device arrays made once per
-x64 mode; the static part is the instance's host state, equal by identity of the instance. So a
-shape can be passed to a jitted function as an argument: a mesh's tables are then inputs of the
-compiled program instead of constants in it, and the program is compiled once per shape
-instance (as it was when shapes were static arguments; they are still hashable and can be).
+x64 mode; the static part is the instance's host state: equal by value for the closed forms
+(two ``Box()`` share every compiled program) and by identity of the instance for anything with
+tables or caches (a mesh). So a shape can be passed to a jitted function as an argument: a
+mesh's tables are then inputs of the compiled program instead of constants in it, and the
+program is compiled once per mesh instance, once per distinct closed form (shapes are still
+hashable, by identity, and can be static arguments).
 The jitted ``sdf`` / ``normal`` functions are shared by all shapes and take the shape as their
 first argument.
 """
@@ -388,9 +390,10 @@ class Shape:
         """Signed distance at one world point.
 
         Eager calls run a jitted function of the shape (a pytree argument) and the point,
-        compiled once per shape instance and dtype; under an outer ``jit`` / ``vmap`` / ``grad``
-        it is traced along (pass the shape as an argument of the outer ``jit``: a closed-over
-        mesh's tables become constants of its program).
+        compiled once per shape (closed forms: per value; meshes: per instance) and dtype;
+        under an outer ``jit`` / ``vmap`` / ``grad`` it is traced along (pass the shape as an
+        argument of the outer ``jit``: a closed-over mesh's tables become constants of its
+        program).
 
         Args:
             x: (3,) world point (float32 or float64; integers are promoted).

@@ -517,7 +517,8 @@ def greedy_run(
         runs.travel, runs.state.n      # (3,) each
 
     Args:
-        shape: the true object (a pytree argument: compiled once per shape instance).
+        shape: the true object (a pytree argument: compiled once per mesh instance or
+            closed-form value).
         params: GPIS hyperparameters (the paper's by default; traceable leaves).
         start_direction: ``(3,)`` direction in which the object lies (traceable).
         budget: travel after the first contact (m).
