@@ -363,13 +363,29 @@ def render(html_file: Path, png: Path, timeout: float = 60.0) -> dict:
                 assert time.time() - t0 < timeout, "chromium did not start"
                 time.sleep(0.1)
             port = int(port_file.read_text().split()[0])
-            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list") as r:
-                page = next(t for t in json.load(r) if t["type"] == "page")
+            page = _first_page(port, t0 + timeout)
             with connect(page["webSocketDebuggerUrl"], max_size=None) as ws:
                 return _drive(ws, html_file, png, timeout)
         finally:
             proc.kill()
             proc.wait(timeout=30)
+
+
+def _first_page(port: int, deadline: float) -> dict:
+    """The DevTools target of the browser's page, asked again until ``deadline`` while the
+    DevTools server is not listening yet or lists no page (the port file can appear first:
+    a run here once failed with a refused connection at this point)."""
+    while True:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=5) as r:
+                pages = [t for t in json.load(r) if t["type"] == "page"]
+            if pages:
+                return pages[0]
+        except OSError:
+            if time.time() > deadline:
+                raise
+        assert time.time() < deadline, "chromium lists no page"
+        time.sleep(0.2)
 
 
 def _drive(ws, html_file: Path, png: Path, timeout: float) -> dict:
