@@ -288,18 +288,19 @@ def fit_prior(
 
 
 def _bucketed(P: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(P, mask)`` padded to ``max(16, 2^k)`` rows with copies of a valid row (masked out,
-    finite: a masked NaN would still poison the sums)."""
+    """``(P, mask)`` (concrete) padded to ``max(16, 2^k)`` rows with copies of a valid row
+    (masked out, finite: a masked NaN would still poison the sums), on the host."""
     k = P.shape[0]
     size = max(16, 1 << max(0, (k - 1).bit_length()))
     if size == k:
         return P, mask
-    m = np.asarray(mask)
-    fill = P[int(np.argmax(m))] if m.any() else jnp.zeros(3, P.dtype)
-    P = jnp.concatenate(
-        [jnp.where(jnp.asarray(m)[:, None], P, fill), jnp.tile(fill, (size - k, 1))]
-    )
-    return P, jnp.concatenate([jnp.asarray(m), jnp.zeros(size - k, bool)])
+    m = np.asarray(mask, bool)
+    Q = np.asarray(P)
+    fill = Q[int(np.argmax(m))] if m.any() else np.zeros(3, Q.dtype)
+    out = np.empty((size, 3), Q.dtype)
+    out[:k] = np.where(m[:, None], Q, fill)
+    out[k:] = fill
+    return jnp.asarray(out), jnp.asarray(np.r_[m, np.zeros(size - k, bool)])
 
 
 def _fit_impl(X, mask, free, free_mask, hyper, *, iters: int, ellipsoid: bool) -> PriorParams:

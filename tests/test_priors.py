@@ -1,5 +1,7 @@
 """Tests for jaxgpis.priors against formulas written here, analytic shapes and finite diffs."""
 
+import logging
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -167,9 +169,18 @@ def test_eager_fits_of_growing_data_compile_once_per_bucket():
     are one program (128 rows), and the padded fit is the fit of the data (the same axes as
     the 120 points with 8 masked far-away rows of the test above)."""
     X = ellipsoid_samples(120, np.array([0.2, 0.1, 0.1]), np.eye(3), np.zeros(3), seed=3)
-    before = priors._fit_jit._cache_size()
-    fits = [fit_prior(X[:n], ellipsoid=True, iters=12) for n in (100, 110, 120)]
-    assert priors._fit_jit._cache_size() == before + 1
+    logger = logging.getLogger("jax")
+    seen = []
+    handler = logging.Handler()
+    handler.emit = lambda record: seen.append(record.getMessage())
+    logger.addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            fits = [fit_prior(X[:n], ellipsoid=True, iters=12) for n in (100, 110, 120)]
+    finally:
+        logger.removeHandler(handler)
+    fit_compiles = [m for m in seen if m.startswith("Compiling") and "_fit_impl" in m]
+    assert len(fit_compiles) == 1, fit_compiles
     pad = np.vstack([X, np.full((8, 3), 9.0)])
     ref = fit_prior(pad, np.arange(128) < 120, ellipsoid=True, iters=12)
     np.testing.assert_allclose(np.asarray(fits[2].axes), np.asarray(ref.axes), rtol=1e-6)

@@ -48,22 +48,33 @@ def batch(scene, cfg):
     return cfgs, keys, res
 
 
-def test_batch_equals_single_runs(scene, batch):
+def _check_member(scene, batch, i, one):
     cfgs, keys, res = batch
+    b = res.take(i)
+    assert int(b.status) == int(one.status), i
+    np.testing.assert_allclose(b.tip, one.tip, atol=1e-6, err_msg=f"run {i}")
+    np.testing.assert_allclose(b.force, one.force, atol=1e-4, err_msg=f"run {i}")
+    np.testing.assert_array_equal(b.n_points, one.n_points)
+    np.testing.assert_allclose(b.travel, one.travel, atol=1e-6)
+
+
+def test_batch_equals_single_runs(scene, batch):
+    """Every valid member of the batch is its own single run (the poisoned member 6: the slow
+    test below; its isolation and status are checked in the fast tests after this one)."""
+    cfgs, keys, _ = batch
     for i, c in enumerate(cfgs):
-        if i == 6:  # the poisoned member: rollout() would refuse it; call the program itself
-            f, d0 = rollout_fn(scene, c)
-            one = jax.tree.map(
-                np.asarray, f(scene.mjx_model, d0, jax.tree.map(jnp.asarray, c), keys[i])
-            )
-        else:
-            one = jax.tree.map(np.asarray, rollout(scene, c, keys[i]))
-        b = res.take(i)
-        assert int(b.status) == int(one.status), i
-        np.testing.assert_allclose(b.tip, one.tip, atol=1e-6, err_msg=f"run {i}")
-        np.testing.assert_allclose(b.force, one.force, atol=1e-4, err_msg=f"run {i}")
-        np.testing.assert_array_equal(b.n_points, one.n_points)
-        np.testing.assert_allclose(b.travel, one.travel, atol=1e-6)
+        if i != 6:
+            _check_member(scene, batch, i, jax.tree.map(np.asarray, rollout(scene, c, keys[i])))
+
+
+@pytest.mark.slow
+def test_the_poisoned_member_equals_its_single_run(scene, batch):
+    # rollout() would refuse its config: call the unchecked program itself (a second compile
+    # of the rollout, 15-25 s)
+    cfgs, keys, _ = batch
+    f, d0 = rollout_fn(scene, cfgs[6])
+    one = f(scene.mjx_model, d0, jax.tree.map(jnp.asarray, cfgs[6]), keys[6])
+    _check_member(scene, batch, 6, jax.tree.map(np.asarray, one))
 
 
 @pytest.mark.slow
