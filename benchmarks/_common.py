@@ -29,6 +29,7 @@ import os
 import platform
 import re
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -255,8 +256,30 @@ def load_average() -> list[float]:
         return [math.nan] * 3
 
 
+def code_version(root: Path | None = None) -> dict[str, Any]:
+    """The git commit of the checkout a benchmark runs from and whether its tracked files had
+    changes (``dirty``), so that results recorded by different code can be told apart (a
+    change of the native kernels' rounding makes later runs diverge from the records); both
+    None outside a git checkout or without git."""
+    root = Path(__file__).resolve().parent.parent if root is None else Path(root)
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(
+                ["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10
+            )
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no") if commit else None
+    return {"commit": commit, "dirty": None if status is None else bool(status)}
+
+
 def machine_info() -> dict[str, Any]:
-    """CPU, memory, software versions and the JAX/BLAS thread settings of this run."""
+    """CPU, memory, software versions, the JAX/BLAS thread settings and the code version
+    (:func:`code_version`) of this run."""
     try:
         affinity = len(os.sched_getaffinity(0))
     except AttributeError:
@@ -290,6 +313,7 @@ def machine_info() -> dict[str, Any]:
         "jax_devices": [str(d) for d in jax.devices()],
         "jax_enable_x64": bool(jax.config.jax_enable_x64),
         "env": {k: os.environ[k] for k in env_keys if k in os.environ},
+        "code": code_version(),
     }
 
 
