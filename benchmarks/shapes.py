@@ -40,6 +40,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+from _common import code_version  # noqa: E402
 
 from jaxgpis import experiments, metrics, shapes  # noqa: E402
 from jaxgpis.io import FileFormatError, append_jsonl, atomic_write, read_json, read_jsonl  # noqa: E402
@@ -365,6 +366,19 @@ def _floor_note(floor: dict | None, field: str, limit: float) -> str:
     )
 
 
+def _code_of_runs(runs) -> dict[str, int]:
+    """How many runs each code version made: ``commit`` (``+dirty`` with uncommitted changes
+    to tracked files), ``"unrecorded"`` for runs logged before the version was."""
+    count: dict[str, int] = {}
+    for r in runs:
+        code = r.get("code") or {}
+        name = code.get("commit") or "unrecorded"
+        if code.get("dirty"):
+            name += "+dirty"
+        count[name] = count.get(name, 0) + 1
+    return dict(sorted(count.items()))
+
+
 def _load_range(runs: list[dict]):
     loads = [r["loadavg"] for r in runs if r.get("loadavg") is not None]
     return [min(loads), max(loads)] if loads else None
@@ -614,6 +628,7 @@ def main(argv=None) -> int:
         flush=True,
     )
     t_start = time.perf_counter()
+    code = code_version()  # each run record says which code made it
     missing = [] if not args.summarise_only else [list(t) for t in todo]
     if args.summarise_only:
         todo = []
@@ -622,6 +637,7 @@ def main(argv=None) -> int:
             o, s, m, k, budget, settings, lambda rec: append_jsonl(jsonl, rec), cps,
             args.final_resolution, args.scale,
         )  # fmt: skip
+        r["code"] = code
         done[_key(r)] = r
         append_jsonl(jsonl, r)
         last = r["at"][str(cps[-1])]
@@ -673,6 +689,9 @@ def main(argv=None) -> int:
             "loadavg_runs": _load_range(runs),
             "python": sys.version.split()[0],
             "jax": jax.__version__,
+            # the code (git commit, uncommitted changes) each run was made with; runs logged
+            # before it was recorded count as "unrecorded"
+            "code_of_runs": _code_of_runs(runs),
         },
         "missing_runs": missing,
         "rows": rows,

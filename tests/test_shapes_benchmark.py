@@ -79,6 +79,8 @@ def summary(tmp_path_factory):
         _run(s, m, 1, [0.22, 0.06, 0.035], [1.1, 0.6, 0.32], reach=4.0),
         _run(s, m, 2, [0.30, 0.30, 0.300], [2.0, 2.0, 2.00], status="stalled"),
     ]
+    mine[0]["code"] = {"commit": "abc", "dirty": False}  # the code each run was made with
+    mine[1]["code"] = {"commit": "abc", "dirty": True}  # (the others: logged before it was)
     for r, h in zip(mine, (0.020, 0.025, None), strict=True):  # --final-resolution's record
         r["fine"] = {"resolution": 100, "hausdorff": h, "chamfer": 0.004, "floor_hausdorff": 0.01}
     probes = [
@@ -159,6 +161,25 @@ def test_the_metric_floor_is_reported_and_named_where_a_target_is_below_it(summa
     texts = [t for t, _ in bench.targets(data["rows"], *REC.split(":")[::-1], 4.0, high)]
     assert any("8 % at 4 m" in t and "the true surface itself" in t for t in texts)
     assert not any("the true surface itself" in c["target"] for c in data["targets"])
+
+
+def test_the_summary_counts_the_runs_of_each_code_version(summary):
+    data, _ = summary
+    assert data["machine"]["code_of_runs"] == {"abc": 1, "abc+dirty": 1, "unrecorded": 7}
+
+
+def test_a_run_records_the_code_it_was_made_with(tmp_path):
+    """A real (tiny) run: its record in the run log carries the checkout's code version."""
+    rc = _call(
+        "--objects", "box", "--configs", "random_probe:paper", "--seeds", "1",
+        "--budget", "0.05", "--checkpoints", "0.05", "--mesh-resolution", "8",
+        "--hausdorff-samples", "50", "--results", str(tmp_path),
+    )  # fmt: skip
+    assert rc == 0
+    runs = [r for r in bench.read_jsonl(tmp_path / "shapes_runs.jsonl") if r["kind"] == "run"]
+    assert len(runs) == 1 and runs[0]["code"] == bench.code_version()
+    summary = json.loads((tmp_path / "shapes.json").read_text())
+    assert sum(summary["machine"]["code_of_runs"].values()) == 1
 
 
 def test_bad_configs_and_shards_are_refused(tmp_path, capsys):
