@@ -364,18 +364,21 @@ def main() -> None:
         title=f"rollout throughput ({bench.config['duration']:g} s runs)",
     )
     out = Path(__file__).parent / "results" / "rollout_throughput.json"
-    own = {k: v for k, v in bench.config.items() if k != "robots"}
+
+    def one_robot(config: dict) -> dict:  # a run's settings without its robot list
+        return {k: v for k, v in config.items() if k != "robots"}
+
     for res in results.values():  # each robot's section carries its own run's settings and load
         res["started_utc"] = bench.started
         res["load_average_start"] = bench.load_start
-        res["config"] = dict(own)
+        res["config"] = one_robot(bench.config)
     if args.robot != "both" and out.exists():  # keep the other robot's section of an earlier run
         import json
 
         old_data = json.loads(out.read_text())
         old = old_data.get("results", {})
         for v in old.values():  # a section of before per-robot settings: the file's
-            v.setdefault("config", {k: x for k, x in old_data["config"].items() if k != "robots"})
+            v.setdefault("config", one_robot(old_data["config"]))
         results = {**{k: v for k, v in old.items() if k not in results}, **results}
         # the file's robot list is every section it holds, in the usual order
         bench.config["robots"] = [r for r in ("probe", "arm") if r in results]

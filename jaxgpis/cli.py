@@ -42,6 +42,7 @@ from jaxgpis.sim.kinematic import (
     RECOMMENDED_MODEL,
     REFERENCE_DIAGONAL,
     STRATEGIES,
+    SizeMismatchWarning,
     size_mismatch,
 )
 
@@ -317,7 +318,7 @@ def run_explore(ap: argparse.ArgumentParser, args) -> dict:
 
     t0 = time.perf_counter()
     with warnings.catch_warnings():  # the CLI said it already (_length_scale), once
-        warnings.filterwarnings("ignore", "explore: the object's diagonal", UserWarning)
+        warnings.simplefilter("ignore", SizeMismatchWarning)
         results = experiments.compare(
             shape,
             strategies,

@@ -26,6 +26,7 @@ __all__ = [
     "float_dtype",
     "is_concrete",
     "nan_unless_finite",
+    "pad_rows",
     "safe_norm",
     "safe_sqrt",
     "safe_unit",
@@ -135,6 +136,37 @@ def value_and_jacfwd(phi: Callable[[Array], Array], q: Array) -> tuple[Array, Ar
     basis = jnp.eye(q.shape[0], dtype=q.dtype)
     jac = jax.vmap(f_jvp, out_axes=-1)(basis)
     return y, jnp.reshape(jac, (-1, q.shape[0]))
+
+
+def pad_rows(
+    P: ArrayLike, minimum: int = 16, mask: ArrayLike | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Host-side: the rows of ``P`` padded to ``max(minimum, 2^k)`` rows, and their validity.
+
+    Fixed-capacity inputs for a jitted function that takes a mask: calls with many different
+    numbers of rows share a few compiled programs. The padding repeats the first valid row (a
+    finite row, where the masked sums would turn a NaN into NaN times 0); the rows of ``P``
+    are kept as they are.
+
+    Args:
+        P: ``(k, ...)`` rows (converted with ``np.asarray``; their dtype is kept).
+        minimum: the fewest rows returned.
+        mask: ``(k,)`` validity of the rows of ``P`` (all valid by default).
+
+    Returns:
+        ``(rows, valid)``: ``(size, ...)`` rows and the ``(size,)`` bool mask, False in the
+        padding.
+    """
+    P = np.asarray(P)
+    k = len(P)
+    valid = np.ones(k, bool) if mask is None else np.asarray(mask, bool)
+    size = max(int(minimum), 1 << max(0, k - 1).bit_length())
+    good = np.flatnonzero(valid)
+    fill = P[good[0]] if len(good) else np.zeros(P.shape[1:], P.dtype)
+    rows = np.empty((size, *P.shape[1:]), P.dtype)
+    rows[:k] = P
+    rows[k:] = fill
+    return rows, np.concatenate([valid, np.zeros(size - k, bool)])
 
 
 def chunked_map(fn: Callable[[Any], ArrayLike], X: ArrayLike, chunk: int) -> np.ndarray:

@@ -43,7 +43,7 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from jaxgpis.numerics import float_dtype, is_concrete
+from jaxgpis.numerics import float_dtype, is_concrete, pad_rows
 
 __all__ = [
     "PriorParams",
@@ -288,19 +288,15 @@ def fit_prior(
 
 
 def _bucketed(P: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``(P, mask)`` (concrete) padded to ``max(16, 2^k)`` rows with copies of a valid row
-    (masked out, finite: a masked NaN would still poison the sums), on the host."""
-    k = P.shape[0]
-    size = max(16, 1 << max(0, (k - 1).bit_length()))
-    if size == k:
-        return P, mask
+    """Concrete ``(P, mask)`` for the jitted fit: the masked rows set to the first valid one
+    (finite: the masked sums would turn a NaN into NaN times 0) and padded to
+    ``max(16, 2^k)`` rows (:func:`~jaxgpis.numerics.pad_rows`), on the host."""
     m = np.asarray(mask, bool)
     Q = np.asarray(P)
-    fill = Q[int(np.argmax(m))] if m.any() else np.zeros(3, Q.dtype)
-    out = np.empty((size, 3), Q.dtype)
-    out[:k] = np.where(m[:, None], Q, fill)
-    out[k:] = fill
-    return jnp.asarray(out), jnp.asarray(np.r_[m, np.zeros(size - k, bool)])
+    if m.any() and not m.all():
+        Q = np.where(m[:, None], Q, Q[np.flatnonzero(m)[0]])
+    rows, valid = pad_rows(Q, 16, m)
+    return jnp.asarray(rows), jnp.asarray(valid)
 
 
 def _fit_impl(X, mask, free, free_mask, hyper, *, iters: int, ellipsoid: bool) -> PriorParams:

@@ -48,9 +48,9 @@ def batch(scene, cfg):
     return cfgs, keys, res
 
 
-def _check_member(scene, batch, i, one):
-    cfgs, keys, res = batch
-    b = res.take(i)
+def _check_member(batch, i, one):
+    """Member ``i`` of the batch's result is the single run ``one``."""
+    b = batch[2].take(i)
     assert int(b.status) == int(one.status), i
     np.testing.assert_allclose(b.tip, one.tip, atol=1e-6, err_msg=f"run {i}")
     np.testing.assert_allclose(b.force, one.force, atol=1e-4, err_msg=f"run {i}")
@@ -64,7 +64,7 @@ def test_batch_equals_single_runs(scene, batch):
     cfgs, keys, _ = batch
     for i, c in enumerate(cfgs):
         if i != 6:
-            _check_member(scene, batch, i, jax.tree.map(np.asarray, rollout(scene, c, keys[i])))
+            _check_member(batch, i, jax.tree.map(np.asarray, rollout(scene, c, keys[i])))
 
 
 @pytest.mark.slow
@@ -74,7 +74,7 @@ def test_the_poisoned_member_equals_its_single_run(scene, batch):
     cfgs, keys, _ = batch
     f, d0 = rollout_fn(scene, cfgs[6])
     one = f(scene.mjx_model, d0, jax.tree.map(jnp.asarray, cfgs[6]), keys[6])
-    _check_member(scene, batch, 6, jax.tree.map(np.asarray, one))
+    _check_member(batch, 6, jax.tree.map(np.asarray, one))
 
 
 @pytest.mark.slow

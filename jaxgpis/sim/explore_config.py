@@ -17,7 +17,7 @@ import numpy as np
 
 from jaxgpis import metrics, priors
 from jaxgpis.gpis import GPISParams, GPISState
-from jaxgpis.numerics import check_number, check_vector
+from jaxgpis.numerics import check_number, check_vector, pad_rows
 
 __all__ = [
     "MAX_RESOLUTION",
@@ -34,6 +34,7 @@ __all__ = [
     "model_params",
     "model_spec",
     "scale_params",
+    "SizeMismatchWarning",
     "size_mismatch",
 ]
 
@@ -55,6 +56,12 @@ RECOMMENDED_STRATEGY = "global"
 #: box); ``explore`` warns when an object is more than twice or less than half of it times
 #: ``ExploreConfig.length_unit``
 REFERENCE_DIAGONAL = 0.75
+
+
+class SizeMismatchWarning(UserWarning):
+    """``explore``'s warning that an object does not fit its config's lengths
+    (:func:`size_mismatch`); its own category, so a caller that says it otherwise (the CLI)
+    can filter it."""
 
 
 def size_mismatch(diagonal: float, length_unit: float = 1.0) -> float | None:
@@ -144,7 +151,7 @@ class ModelSpec:
         if len(F) == 0:
             return 0.0
         k = len(F)
-        pad = np.concatenate([F, np.repeat(F[:1], (1 << max(6, (k - 1).bit_length())) - k, 0)])
+        pad, _ = pad_rows(F, 64)  # few compiled sizes
         d = np.asarray(_radial(prior, jnp.asarray(pad, prior.center.dtype)))[:k]
         return float(np.mean(d < -0.005 * self.length_unit))
 

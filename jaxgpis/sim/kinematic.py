@@ -39,6 +39,7 @@ import numpy as np
 from jaxgpis import gpis, metrics, priors, surface
 from jaxgpis.acquisition import SURFACE_STD_GRAD_FLOOR, Acquisition, surface_std, variance
 from jaxgpis.gpis import GPISParams
+from jaxgpis.numerics import pad_rows
 from jaxgpis.shapes import Shape
 from jaxgpis.sim import ideal
 from jaxgpis.sim.explore_config import (  # noqa: F401  (public names of this module)
@@ -53,6 +54,7 @@ from jaxgpis.sim.explore_config import (  # noqa: F401  (public names of this mo
     ExploreConfig,
     ExploreResult,
     ModelSpec,
+    SizeMismatchWarning,
     model_params,
     model_spec,
     scale_params,
@@ -314,8 +316,11 @@ class Run:
             n = np.asarray(self.shape.normal_batch(jnp.asarray(sel)))
             free += [sel + d * n for d in cfg.prior_offsets]
         F = np.vstack(free)
-        Xp, mask = _padded(X, 512)
-        Fp, fmask = _padded(F, 1024)
+        # padded to powers of two (at least 512 contacts and 1024 free points), so a run of up
+        # to about 4 m compiles the fit once (a 3 m box run: 6 compilations, 7.9 s, before);
+        # the masked rows cost the 40 Gauss-Newton steps little
+        Xp, mask = pad_rows(X, 512)
+        Fp, fmask = pad_rows(F, 1024)
         dtype = self.state.dtype
         spec = cfg.spec
         prior = prior_fit(
@@ -552,19 +557,6 @@ def check_float32_resolution(bounds: np.ndarray, spacing: float, dtype) -> None:
         )
 
 
-def _padded(X: np.ndarray, minimum: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """Rows padded to a power of two (at least ``minimum``) with a validity mask: few
-    compilations. The prior fit pads to 512 contacts and 1024 free points, so a run of up to
-    about 4 m compiles it once (a 3 m box run: 6 compilations, 7.9 s, before); the masked rows
-    cost the 40 Gauss-Newton steps little."""
-    n = len(X)
-    cap = max(1 << max(6, int(n - 1).bit_length()), int(minimum))
-    out = np.zeros((cap, 3))
-    out[:n] = X
-    out[n:] = X[0] if n else 0.0
-    return out, np.arange(cap) < n
-
-
 def fit_prior_padded(X, mask, F, free_mask, slope=10.0, scale=0.02) -> priors.PriorParams:
     """The simulator's prior fit: :func:`jaxgpis.priors.fit_prior` of padded contacts ``X``
     and free points ``F`` with their validity masks (one program per padded size), with the
@@ -640,9 +632,10 @@ def drive(run: Run, rec: Recorder, policy: Policy, p: np.ndarray) -> str:
 
 
 def _warn_if_out_of_scale(shape: Shape, cfg: ExploreConfig) -> None:
-    """A ``UserWarning`` when the object is more than twice or less than half the size its
-    lengths are made for (:data:`REFERENCE_DIAGONAL` times ``cfg.length_unit``): the paper's
-    kernel length scale and sample spacing on a 10 cm object see one blob."""
+    """A :class:`SizeMismatchWarning` (a ``UserWarning``) when the object is more than twice
+    or less than half the size its lengths are made for (:data:`REFERENCE_DIAGONAL` times
+    ``cfg.length_unit``): the paper's kernel length scale and sample spacing on a 10 cm object
+    see one blob."""
     diag = float(shape.characteristic_size)
     ratio = size_mismatch(diag, cfg.length_unit)
     if ratio is None:
@@ -653,7 +646,7 @@ def _warn_if_out_of_scale(shape: Shape, cfg: ExploreConfig) -> None:
         "(kernel length scale, sample "
         "spacing, step length): pass config=ExploreConfig().scaled("
         f"{diag / REFERENCE_DIAGONAL:.3g}) (and scale budget alike) to scale them to the object",
-        UserWarning,
+        SizeMismatchWarning,
         stacklevel=3,
     )
 
