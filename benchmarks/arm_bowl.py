@@ -10,7 +10,9 @@ eq. 32 (c = 100), in the C MuJoCo loop.
    the travel against the shortest path on the true surface between the same points
    (``surface_geodesic``; the paper: "the required travel length was approximately the
    shortest path (obtained with a tape measure)"), also restricted to the heights the
-   potential allows.
+   potential allows. Twice: from the first contact (the steps learn the GPIS as they slide), and
+   in the paper's order, after the same ``--explore`` seconds of exploration in the same run
+   (``find_normals(..., explore=...)``: the steps then work on the GPIS exploration learned).
 
 What differs from the paper's setup (documented in ``arm_config``): the controller's tasks use the
 sensed contact normal (the GPIS normal with l = 0.2 m cannot resolve the 6 mm lip: 47 % contact
@@ -50,6 +52,9 @@ def main() -> None:
     ap.add_argument("--explore", type=float, default=20.0)
     ap.add_argument("--budget", type=float, default=60.0)
     args = ap.parse_args()
+    import jax.numpy as jnp
+
+    from jaxgpis import gpis
     from jaxgpis.shapes import Bowl
     from jaxgpis.sim.physics.c_loop import rollout_c
     from jaxgpis.sim.physics.config import arm_config
@@ -90,48 +95,78 @@ def main() -> None:
         wall_s=time.perf_counter() - t0,
     )
     bench.progress(f"exploration: {out['exploration']}")
-    ncfg = arm_config(
-        scene,
-        z_limit=z_limit,
-        explore_time=args.budget,
-        start_direction=START_DIRECTION,
-        acquisition="normal",
-    )
-    t0 = time.perf_counter()
-    res = find_normals(scene, ncfg, jax.random.key(0), loop="c")
-    steps = []
-    for s in res.steps:
-        g = surface_geodesic(bowl, s.start, s.point) if s.found else float("nan")
-        gz = surface_geodesic(bowl, s.start, s.point, z_min=z_limit - 0.01) if s.found else g
-        steps.append(
-            dict(
-                n_desired=s.n_desired.tolist(),
-                found=bool(s.found),
-                criterion=s.criterion,
-                t=s.t,
-                a=s.a,
-                true_cos=s.true_cos,
-                start=np.asarray(s.start).tolist(),
-                point=np.asarray(s.point).tolist(),
-                travel=s.travel,
-                geodesic=g,
-                geodesic_above_z_limit=gz,
-                travel_over_geodesic=s.travel / g if s.found else float("nan"),
-            )
+
+    def normal_finding(explore: float) -> dict:
+        ncfg = arm_config(
+            scene,
+            z_limit=z_limit,
+            explore_time=explore + args.budget,
+            start_direction=START_DIRECTION,
+            acquisition="normal",
         )
-        bench.progress(f"normal step {steps[-1]}")
-    rr = res.result
-    out["normal_finding"] = dict(
-        status=rr.status_name(),
-        contact_fraction_after_first_touch=float(rr.contact_fraction),
-        impact_force=float(rr.impact_force),
-        steps=steps,
-        both_found=all(s["found"] for s in steps),
-        all_a_above_0_95=all(s["found"] and s["a"] > 0.95 for s in steps),
-        max_travel_over_geodesic=max(s["travel_over_geodesic"] for s in steps),
-        wall_s=time.perf_counter() - t0,
-        history={k: np.round(np.asarray(v), 4).tolist() for k, v in res.history.items()},
-    )
+        t0 = time.perf_counter()
+        res = find_normals(scene, ncfg, jax.random.key(0), loop="c", explore=explore)
+        steps = []
+        for s in res.steps:
+            g = surface_geodesic(bowl, s.start, s.point) if s.found else float("nan")
+            gz = surface_geodesic(bowl, s.start, s.point, z_min=z_limit - 0.01) if s.found else g
+            steps.append(
+                dict(
+                    n_desired=s.n_desired.tolist(),
+                    found=bool(s.found),
+                    criterion=s.criterion,
+                    t=s.t,
+                    a=s.a,
+                    true_cos=s.true_cos,
+                    start=np.asarray(s.start).tolist(),
+                    point=np.asarray(s.point).tolist(),
+                    travel=s.travel,
+                    geodesic=g,
+                    geodesic_above_z_limit=gz,
+                    travel_over_geodesic=s.travel / g if s.found else float("nan"),
+                )
+            )
+            bench.progress(f"normal step (explore {explore:g} s first) {steps[-1]}")
+        rr = res.result
+        # the best a(x) the final GPIS offers anywhere the ball can touch (true-surface samples at
+        # the heights the potential allows): where it is below the threshold, no strategy could
+        # end a step there on the threshold
+        S = np.asarray(bowl.sample_surface(20000, 0), np.float64)
+        S = S[S[:, 2] >= z_limit]
+        Sx = jnp.asarray(S, rr.gp.X.dtype)
+        nF = np.asarray(jax.vmap(lambda x: gpis.normal_or_zero(rr.gp, x))(Sx), np.float64)
+        n_true = np.asarray(bowl.normal_batch(Sx), np.float64)
+        best = []
+        for s_ in steps:
+            a_all = nF @ np.asarray(s_["n_desired"])
+            i = int(np.argmax(a_all))
+            best.append(
+                dict(
+                    n_desired=s_["n_desired"],
+                    max_a_on_surface=float(a_all[i]),
+                    at=S[i].tolist(),
+                    true_cos_there=float(n_true[i] @ np.asarray(s_["n_desired"])),
+                )
+            )
+        bench.progress(f"best a on the reachable surface (explore {explore:g} s first): {best}")
+        return dict(
+            explore_s=explore,
+            best_a_on_reachable_surface=best,
+            status=rr.status_name(),
+            contact_fraction_after_first_touch=float(rr.contact_fraction),
+            impact_force=float(rr.impact_force),
+            steps=steps,
+            both_found=all(s["found"] for s in steps),
+            all_a_above_0_95=all(s["found"] and s["a"] > 0.95 for s in steps),
+            max_travel_over_geodesic=max(s["travel_over_geodesic"] for s in steps),
+            wall_s=time.perf_counter() - t0,
+            history={k: np.round(np.asarray(v), 4).tolist() for k, v in res.history.items()},
+        )
+
+    # from the first contact (the steps learn the GPIS as they slide), and the paper's order:
+    # the same exploration first, then the steps on the GPIS it learned (one run)
+    out["normal_finding"] = normal_finding(0.0)
+    out["normal_finding_after_exploration"] = normal_finding(args.explore)
     bench.finish(out, Path(__file__).parent / "results" / "arm_bowl.json")
 
 

@@ -802,31 +802,50 @@ def arm_bowl(res: dict) -> str:
             f"{cfg['z_limit']:.3f} m), first impact {ex['impact_force']:.1f} N",
         ]
     ]
-    for k, st in enumerate(nf["steps"]):
-        nd = ", ".join(f"{v:.2f}" for v in st["n_desired"])
-        if st["found"]:
-            res_ = (
-                f"found at {st['t']:.1f} s ({st.get('criterion') or 'threshold'}), a = "
-                f"{st['a']:.3f}, true cos {st['true_cos']:.3f}; geodesic "
-                f"{st['geodesic']:.3f} m: **{st['travel_over_geodesic']:.2f}x**"
+    runs = [("", nf)]
+    if "normal_finding_after_exploration" in r:  # the paper's order, in one run
+        after = r["normal_finding_after_exploration"]
+        runs.append((f"after {after['explore_s']:g} s of exploration: ", after))
+    for label, run in runs:
+        for k, st in enumerate(run["steps"]):
+            nd = ", ".join(f"{v:.2f}" for v in st["n_desired"])
+            if st["found"]:
+                res_ = (
+                    f"found at {st['t']:.1f} s ({st.get('criterion') or 'threshold'}), a = "
+                    f"{st['a']:.3f}, true cos {st['true_cos']:.3f}; geodesic "
+                    f"{st['geodesic']:.3f} m: **{st['travel_over_geodesic']:.2f}x**"
+                )
+                travel = f"{st['travel']:.3f} m"
+            else:
+                res_, travel = "not found within the budget", "-"
+            rows.append(
+                [
+                    f"{label}normal step {k + 1}, n_d = ({nd})",
+                    run["status"],
+                    f"{100 * run['contact_fraction_after_first_touch']:.1f} %",
+                    travel,
+                    res_,
+                ]
             )
-            travel = f"{st['travel']:.3f} m"
-        else:
-            res_, travel = "not found within the budget", "-"
-        rows.append(
-            [
-                f"normal step {k + 1}, n_d = ({nd})",
-                nf["status"],
-                f"{100 * nf['contact_fraction_after_first_touch']:.1f} %",
-                travel,
-                res_,
-            ]
-        )
     what = (
         f"{cfg['bowl']}; arm home {cfg['home']}, approach along {cfg['start_direction']}; "
         f"{cfg['loop']}; normal-finding budget {cfg['normal_budget_s']:g} s"
     )
-    return table(head, rows) + "\n\n" + settings_line(data, "arm_bowl.json", what)
+    best = []
+    for label, run in runs:
+        if "best_a_on_reachable_surface" in run:
+            vals = ", ".join(
+                f"n_d{k + 1} {b['max_a_on_surface']:.3f} (true cos there {b['true_cos_there']:.2f})"
+                for k, b in enumerate(run["best_a_on_reachable_surface"])
+            )
+            best.append(f"{label or 'from the first contact: '}{vals}")
+    extra = (
+        "\n\nThe highest a(x) the run's final GPIS gives anywhere on the true surface the ball "
+        "can touch (20,000 surface samples above the z limit): " + "; ".join(best) + "."
+        if best
+        else ""
+    )
+    return table(head, rows) + extra + "\n\n" + settings_line(data, "arm_bowl.json", what)
 
 
 def physics_impacts(res: dict) -> str:

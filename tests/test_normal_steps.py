@@ -84,3 +84,29 @@ def test_two_steps_on_the_box_in_the_c_loop(scene, cfg):
     # the paper's case, is within 1.5x: tests/test_arm.py, benchmarks/arm_bowl.py)
     g = surface_geodesic(scene.shape, s2.start, s2.point)
     assert 0.05 < g and s2.travel <= 2.5 * g, (s2.travel, g)
+
+
+def test_normal_finding_after_an_exploration_phase(scene, cfg):
+    # the paper's procedure: explore the shape first (variance acquisition), then find the
+    # normal on the GPIS that exploration learned; the step's travel and start are counted from
+    # the end of the exploration
+    c = dataclasses.replace(cfg, acquisition="normal", duration=6.0)
+    explore = 1.5
+    out = find_normals(
+        scene, c, jax.random.key(0), normals=((0.0, 1.0, 0.0),), loop="c", explore=explore
+    )
+    r, (s1,) = out.result, out.steps
+    t0 = float(r.first_contact_time)
+    h = out.history
+    # no normal-finding check before the exploration is over
+    assert len(h["t"]) > 0 and h["t"][0] >= t0 + explore - 1e-6, (h["t"][:3], t0)
+    assert s1.found and s1.a > 0.95, s1
+    assert s1.t >= t0 + explore
+    # the step starts where the exploration ended, not at the first contact
+    i = np.flatnonzero(np.asarray(r.gp.y)[: int(r.gp.n)] == 0)[0]
+    assert np.linalg.norm(s1.start - np.asarray(r.gp.X)[i]) > 0.01
+    # its travel is the step's own, less than the run's total (exploration included)
+    assert 0.0 < s1.travel < float(r.travel[-1]) - 0.01
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="explore"):
+            find_normals(scene, c, jax.random.key(0), explore=bad)

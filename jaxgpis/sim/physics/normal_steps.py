@@ -121,6 +121,7 @@ def find_normals(
     plateau_min: float = 0.9,
     segment_ticks: int = 2,
     loop: str = "mjx",
+    explore: float = 0.0,
 ) -> NormalSteps:
     """Normal finding for each desired normal in turn, in one MJX run (see module docstring).
 
@@ -139,6 +140,12 @@ def find_normals(
         segment_ticks: 5 Hz ticks between checks.
         loop: ``"mjx"`` (:func:`~jaxgpis.sim.physics.segments.run_segments`) or ``"c"``
             (:func:`~jaxgpis.sim.physics.c_loop.rollout_c` with ``between``).
+        explore: seconds of shape exploration (the variance acquisition, eq. 9, with the
+            config's other settings) after the first contact before the first step, as in the
+            paper (normal finding on the GPIS learned by exploration); 0: the steps start at
+            the first contact. The first step's travel and start point are counted from the
+            end of the exploration; the duration must cover both. The switch of acquisition
+            compiles the tick (MJX: the segment program) once more.
 
     Raises:
         ValueError: if ``config.acquisition`` is not ``"normal"`` or a normal is not a finite
@@ -153,16 +160,31 @@ def find_normals(
     if not (np.all(np.isfinite(nds)) and np.all(norms > 0)):
         raise ValueError(f"find_normals: normals must be finite non-zero 3-vectors, got {nds}")
     nds = nds / norms[:, None]
+    if not (np.isfinite(explore) and explore >= 0):
+        raise ValueError(f"find_normals: explore must be a finite time >= 0 [s], got {explore}")
     config = dataclasses.replace(config, n_desired=tuple(nds[0]))
+    if explore > 0:
+        config = dataclasses.replace(config, acquisition="variance")
     steps: list[dict] = []
     hist: list[tuple] = []
-    cur = dict(k=0, travel0=None, start=None)
+    cur = dict(k=0, travel0=None, start=None, explore_until=None)
 
     def between(st: SegmentState):
         slow, travel = st.slow, float(st.travel)
         if not bool(slow.contacted):
             return None
         x = slow.query
+        if explore > 0:
+            if cur["explore_until"] is None:
+                cur["explore_until"] = float(st.time) + explore
+            if float(st.time) < cur["explore_until"]:
+                return None
+            if cur["start"] is None:  # exploration over: normal finding starts here
+                cur.update(start=np.asarray(x), travel0=travel)
+                cfg = dataclasses.replace(
+                    st.cfg, acquisition="normal", n_desired=jnp.asarray(nds[0], x.dtype)
+                )
+                return slow, cfg, st.plan, False
         if cur["start"] is None:  # the first contact point
             n = int(slow.gp.n)
             X, y = np.asarray(slow.gp.X)[:n], np.asarray(slow.gp.y)[:n]

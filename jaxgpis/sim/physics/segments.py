@@ -91,7 +91,8 @@ def run_segments(
         scene: a probe or arm scene.
         config: :class:`~jaxgpis.sim.physics.config.RolloutConfig` (scalar leaves).
         key: the run's key.
-        between: see :data:`Between`; a returned ``cfg`` must keep the statics and dtypes.
+        between: see :data:`Between`; a returned ``cfg`` must keep the dtypes (a changed static
+            field, e.g. ``acquisition``, compiles the segment program once more).
         segment_ticks: 5 Hz ticks per segment.
         max_waypoints: rows of the (initially inactive) ``PathPlan``.
     """
