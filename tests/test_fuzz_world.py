@@ -527,11 +527,18 @@ class _Killed(BaseException):
 
 
 def _bench_module():
+    """The benchmark as a module in this process, with its folder on the path for its own
+    imports (``_common``): the file must pass alone, not only after another file imported it."""
     import importlib.util
 
+    folder = str(ROOT / "benchmarks")
     spec = importlib.util.spec_from_file_location("bench_shapes", ROOT / "benchmarks" / "shapes.py")
     mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    sys.path.insert(0, folder)
+    try:
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path.remove(folder)
     return mod
 
 
