@@ -107,6 +107,6 @@ def test_normal_finding_after_an_exploration_phase(scene, cfg):
     assert np.linalg.norm(s1.start - np.asarray(r.gp.X)[i]) > 0.01
     # its travel is the step's own, less than the run's total (exploration included)
     assert 0.0 < s1.travel < float(r.travel[-1]) - 0.01
-    for bad in (-1.0, float("nan")):
+    for bad in (-1.0, float("nan"), "soon"):
         with pytest.raises(ValueError, match="explore"):
             find_normals(scene, c, jax.random.key(0), explore=bad)

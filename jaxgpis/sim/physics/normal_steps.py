@@ -160,6 +160,10 @@ def find_normals(
     if not (np.all(np.isfinite(nds)) and np.all(norms > 0)):
         raise ValueError(f"find_normals: normals must be finite non-zero 3-vectors, got {nds}")
     nds = nds / norms[:, None]
+    try:
+        explore = float(explore)
+    except (TypeError, ValueError):
+        raise ValueError(f"find_normals: explore must be a time [s], got {explore!r}") from None
     if not (np.isfinite(explore) and explore >= 0):
         raise ValueError(f"find_normals: explore must be a finite time >= 0 [s], got {explore}")
     config = dataclasses.replace(config, n_desired=tuple(nds[0]))
