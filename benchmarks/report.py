@@ -848,6 +848,50 @@ def arm_bowl(res: dict) -> str:
     return table(head, rows) + extra + "\n\n" + settings_line(data, "arm_bowl.json", what)
 
 
+def shape_errors(res: dict) -> str:
+    """Where a learned shape is wrong (``benchmarks/shape_errors.py``): the regions behind the
+    Hausdorff error, in both directions, and whether the probe touched them."""
+    data = res["shape_errors.json"]
+    cfg = data["config"]
+
+    def box(b):
+        if b is None:
+            return "-"
+        lo, hi = b
+        return ", ".join(f"{'xyz'[k]} [{lo[k]:.3f}, {hi[k]:.3f}]" for k in range(3))
+
+    head = [
+        "object, seed",
+        "H % at the end",
+        "missing (true samples)",
+        "contacts within the tolerance of them",
+        "spurious (mesh vertices)",
+        "highest-variance vertex",
+    ]
+    rows = []
+    for r in data["results"]["runs"]:
+        mi, sp, hv = r["missing"], r["spurious"], r["highest_variance_vertex"]
+        rows.append(
+            [
+                f"{r['object']}, {r['seed']}",
+                f"{r['hausdorff_pct']:.1f}",
+                f"{mi['count']} of {mi['of']}: {box(mi.get('bbox'))}",
+                f"{mi.get('contacts_within_tolerance', 0)} of {r['contacts']}",
+                f"{sp['count']} of {sp['of']}: {box(sp.get('bbox'))}",
+                f"{tuple(round(v, 3) for v in hv['at'])}: {hv['variance']:.3f} (median "
+                f"{hv['median_vertex_variance']:.4f})",
+            ]
+        )
+    what = (
+        f"strategy {cfg['strategy']}, model {cfg['model'] or 'the config default'}, "
+        f"{cfg['budget']:g} m, seeds "
+        f"{', '.join(map(str, cfg['seeds']))}; tolerance {100 * cfg['tolerance']:g} % of the "
+        f"diagonal; metric mesh at {cfg['mesh_resolution']} cells, "
+        f"{cfg['hausdorff_samples']} true-surface samples; float64"
+    )
+    return table(head, rows) + "\n\n" + settings_line(data, "shape_errors.json", what)
+
+
 def physics_impacts(res: dict) -> str:
     """First-contact impacts over 8 approach directions (``benchmarks/physics_impacts.py``),
     with and without the slow-down near the predicted surface."""
@@ -940,6 +984,7 @@ SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "arm_bowl": (("arm_bowl.json",), arm_bowl),
     "physics_impacts": (("physics_impacts.json",), physics_impacts),
     "physics_vs_ideal": (("physics_vs_ideal.json",), physics_vs_ideal),
+    "shape_errors": (("shape_errors.json",), shape_errors),
 }
 
 

@@ -1,0 +1,77 @@
+"""benchmarks/shape_errors.py: the error regions it reports, and the README table made of them."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def script():
+    """The benchmark as a module (its folder on the path for ``_common`` and ``shapes``); it
+    turns float64 on when imported, as the shapes benchmark does: put back at once."""
+    x64 = jax.config.jax_enable_x64
+    folder = str(ROOT / "benchmarks")
+    spec = importlib.util.spec_from_file_location(
+        "shape_errors_bench", ROOT / "benchmarks" / "shape_errors.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, folder)
+    try:
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path.remove(folder)
+        jax.config.update("jax_enable_x64", x64)
+    return mod
+
+
+def test_error_region_counts_bounds_and_worst_point(script):
+    P = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0], [-1.0, 0.5, 4.0], [0.2, 0.2, 0.2]])
+    d = np.array([0.01, 0.3, 0.2, 0.05])
+    r = script.error_region(P, d, 0.1)
+    assert r["count"] == 2 and r["of"] == 4 and r["max_m"] == pytest.approx(0.3)
+    assert r["worst"] == [1.0, 2.0, 3.0]
+    np.testing.assert_allclose(r["bbox"], [[-1.0, 0.5, 3.0], [1.0, 2.0, 4.0]])
+    # nothing beyond the tolerance: no box
+    r = script.error_region(P, d, 1.0)
+    assert r["count"] == 0 and "bbox" not in r
+
+
+def test_the_readme_table_says_what_the_results_file_holds():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import report
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    run = {
+        "object": "box",
+        "seed": 3,
+        "hausdorff_pct": 12.345,
+        "contacts": 800,
+        "missing": {"count": 7, "of": 4000, "bbox": [[0, 0, 0.1], [0.1, 0.2, 0.3]],
+                    "contacts_within_tolerance": 0},
+        "spurious": {"count": 0, "of": 1000},
+        "highest_variance_vertex": {"at": [0.0, 0.0, 0.11], "variance": 0.18,
+                                    "median_vertex_variance": 0.0055},
+    }  # fmt: skip
+    data = {
+        "config": dict(strategy="global", model="prior", budget=8.0, seeds=[3], tolerance=0.05,
+                       mesh_resolution=40, hausdorff_samples=4000),
+        "results": {"runs": [run]},
+        "machine": {"cpu_count": 2, "jax": "x"},
+    }  # fmt: skip
+    text = report.shape_errors({"shape_errors.json": data})
+    row = next(line for line in text.splitlines() if line.startswith("| box, 3"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "12.3"
+    assert cells[2] == "7 of 4000: x [0.000, 0.100], y [0.000, 0.200], z [0.100, 0.300]"
+    assert cells[3] == "0 of 800"
+    assert cells[4] == "0 of 1000: -"
+    assert cells[5].startswith("(0.0, 0.0, 0.11): 0.180")
