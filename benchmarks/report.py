@@ -870,6 +870,9 @@ def shape_errors(res: dict) -> str:
     ]
     rows = []
     for r in data["results"]["runs"]:
+        if "missing" not in r:  # a run with no learned surface
+            rows.append([f"{r['object']}, {r['seed']}", r["status"], "-", "-", "-", "-"])
+            continue
         mi, sp, hv = r["missing"], r["spurious"], r["highest_variance_vertex"]
         rows.append(
             [

@@ -7,8 +7,8 @@ benchmark's metric grid (``benchmarks/shapes.py``: 40 cells, 4,000 true-surface 
 splits the error in its two directions:
 
 * **missing**: true-surface samples farther than ``--tolerance`` (a fraction of the object's
-  diagonal, 5 % by default: the shape issue's target) from the learned mesh: parts of the
-  object the model does not have;
+  diagonal, 5 % by default: the shape issue's target) from the learned mesh's vertices: parts
+  of the object the model does not have;
 * **spurious**: learned-mesh vertices farther than that from the true surface (the true SDF):
   surface the model has where the object is not.
 
@@ -82,6 +82,8 @@ def diagnose(obj: str, seed: int, budget: float, strategy, model, tolerance: flo
     bounds = shape.bounds(margin=kinematic.ExploreConfig().margin)
     truth = np.asarray(shape.sample_surface(4000, seed), np.float64)
     mesh = surface.extract_mesh(st, bounds, 40, with_variance=False)
+    if res.status == "no_contact" or mesh.is_empty:  # nothing learned to split
+        return {"object": obj, "seed": seed, "status": res.status, "diagonal_m": diag}
     V = np.asarray(mesh.vertices, np.float64)
     d_missing, _ = cKDTree(V).query(truth)
     d_spurious = np.abs(np.asarray(shape.sdf_batch(jnp.asarray(V)), np.float64))

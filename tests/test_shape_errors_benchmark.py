@@ -64,7 +64,8 @@ def test_the_readme_table_says_what_the_results_file_holds():
     data = {
         "config": dict(strategy="global", model="prior", budget=8.0, seeds=[3], tolerance=0.05,
                        mesh_resolution=40, hausdorff_samples=4000),
-        "results": {"runs": [run]},
+        "results": {"runs": [run, {"object": "bowl", "seed": 1, "status": "no_surface",
+                                   "diagonal_m": 0.43}]},
         "machine": {"cpu_count": 2, "jax": "x"},
     }  # fmt: skip
     text = report.shape_errors({"shape_errors.json": data})
@@ -75,3 +76,6 @@ def test_the_readme_table_says_what_the_results_file_holds():
     assert cells[3] == "0 of 800"
     assert cells[4] == "0 of 1000: -"
     assert cells[5].startswith("(0.0, 0.0, 0.11): 0.180")
+    # a run that learned no surface says so instead of a row of numbers
+    row = next(line for line in text.splitlines() if line.startswith("| bowl, 1"))
+    assert [c.strip() for c in row.strip("|").split("|")][1:] == ["no_surface", "-", "-", "-", "-"]
