@@ -96,6 +96,11 @@ def main() -> None:
     )
     bench.progress(f"exploration: {out['exploration']}")
 
+    # true-surface samples at the heights the potential allows, and their normals
+    S = np.asarray(bowl.sample_surface(20000, 0), np.float64)
+    S = S[S[:, 2] >= z_limit]
+    n_true = np.asarray(bowl.normal_batch(jnp.asarray(S)), np.float64)
+
     def normal_finding(explore: float) -> dict:
         ncfg = arm_config(
             scene,
@@ -128,14 +133,10 @@ def main() -> None:
             )
             bench.progress(f"normal step (explore {explore:g} s first) {steps[-1]}")
         rr = res.result
-        # the best a(x) the final GPIS offers anywhere the ball can touch (true-surface samples at
-        # the heights the potential allows): where it is below the threshold, no strategy could
-        # end a step there on the threshold
-        S = np.asarray(bowl.sample_surface(20000, 0), np.float64)
-        S = S[S[:, 2] >= z_limit]
+        # the best a(x) the final GPIS offers anywhere the ball can touch: where it is below the
+        # threshold, no strategy could end a step there on the threshold
         Sx = jnp.asarray(S, rr.gp.X.dtype)
         nF = np.asarray(jax.vmap(lambda x: gpis.normal_or_zero(rr.gp, x))(Sx), np.float64)
-        n_true = np.asarray(bowl.normal_batch(Sx), np.float64)
         best = []
         for s_ in steps:
             a_all = nF @ np.asarray(s_["n_desired"])

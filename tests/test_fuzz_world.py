@@ -26,6 +26,7 @@ import jaxgpis as gp
 from jaxgpis import experiments, limits, metrics, shapes, surface
 from jaxgpis.io import FileFormatError, read_jsonl
 from jaxgpis.sim import kinematic as K
+from tests import benchmark_scripts
 
 ROOT = Path(__file__).resolve().parents[1]
 NAN, INF = math.nan, math.inf
@@ -527,19 +528,7 @@ class _Killed(BaseException):
 
 
 def _bench_module():
-    """The benchmark as a module in this process, with its folder on the path for its own
-    imports (``_common``): the file must pass alone, not only after another file imported it."""
-    import importlib.util
-
-    folder = str(ROOT / "benchmarks")
-    spec = importlib.util.spec_from_file_location("bench_shapes", ROOT / "benchmarks" / "shapes.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, folder)
-    try:
-        spec.loader.exec_module(mod)
-    finally:
-        sys.path.remove(folder)
-    return mod
+    return benchmark_scripts.load("shapes")
 
 
 def test_benchmark_shapes_keeps_checkpoints_of_a_cut_off_run_and_resumes(tmp_path, monkeypatch):

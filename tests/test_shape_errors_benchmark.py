@@ -2,34 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
-import jax
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+from tests import benchmark_scripts
 
 
 @pytest.fixture(scope="module")
 def script():
-    """The benchmark as a module (its folder on the path for ``_common`` and ``shapes``); it
-    turns float64 on when imported, as the shapes benchmark does: put back at once."""
-    x64 = jax.config.jax_enable_x64
-    folder = str(ROOT / "benchmarks")
-    spec = importlib.util.spec_from_file_location(
-        "shape_errors_bench", ROOT / "benchmarks" / "shape_errors.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, folder)
-    try:
-        spec.loader.exec_module(mod)
-    finally:
-        sys.path.remove(folder)
-        jax.config.update("jax_enable_x64", x64)
-    return mod
+    return benchmark_scripts.load("shape_errors")
 
 
 def test_error_region_counts_bounds_and_worst_point(script):
@@ -45,11 +26,7 @@ def test_error_region_counts_bounds_and_worst_point(script):
 
 
 def test_the_readme_table_says_what_the_results_file_holds():
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import report
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    report = benchmark_scripts.load("report")
     run = {
         "object": "box",
         "seed": 3,

@@ -5,37 +5,15 @@ and bad ``--configs`` / ``--shard`` refused."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
 from jaxgpis.sim import kinematic as K
+from tests import benchmark_scripts
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "benchmarks" / "shapes.py"
-
-
-def _load_script():
-    """The benchmark as a module, in this process: it turns float64 on when imported (for its
-    runs); the test only summarises, so the setting is put back at once."""
-    x64 = jax.config.jax_enable_x64
-    spec = importlib.util.spec_from_file_location("shapes_benchmark", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(SCRIPT.parent))
-    try:
-        spec.loader.exec_module(mod)
-    finally:
-        sys.path.remove(str(SCRIPT.parent))
-        jax.config.update("jax_enable_x64", x64)
-    return mod
-
-
-bench = _load_script()
+bench = benchmark_scripts.load("shapes", "shapes_benchmark")
 CPS = (1.0, 2.0, 4.0)
 DIAG = 0.75
 REC = f"{K.RECOMMENDED_STRATEGY}:{K.RECOMMENDED_MODEL}"

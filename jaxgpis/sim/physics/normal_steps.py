@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgpis import gpis
-from jaxgpis.numerics import safe_unit
+from jaxgpis.numerics import check_number, safe_unit
 from jaxgpis.sim.physics.config import RolloutConfig
 from jaxgpis.sim.physics.result import RolloutResult
 from jaxgpis.sim.physics.segments import SegmentState, run_segments
@@ -160,12 +160,7 @@ def find_normals(
     if not (np.all(np.isfinite(nds)) and np.all(norms > 0)):
         raise ValueError(f"find_normals: normals must be finite non-zero 3-vectors, got {nds}")
     nds = nds / norms[:, None]
-    try:
-        explore = float(explore)
-    except (TypeError, ValueError):
-        raise ValueError(f"find_normals: explore must be a time [s], got {explore!r}") from None
-    if not (np.isfinite(explore) and explore >= 0):
-        raise ValueError(f"find_normals: explore must be a finite time >= 0 [s], got {explore}")
+    explore = check_number(explore, "find_normals: explore [s]", lo=0.0)
     config = dataclasses.replace(config, n_desired=tuple(nds[0]))
     if explore > 0:
         config = dataclasses.replace(config, acquisition="variance")
