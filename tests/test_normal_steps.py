@@ -89,18 +89,23 @@ def test_two_steps_on_the_box_in_the_c_loop(scene, cfg):
 def test_normal_finding_after_an_exploration_phase(scene, cfg):
     # the paper's procedure: explore the shape first (variance acquisition), then find the
     # normal on the GPIS that exploration learned; the step's travel and start are counted from
-    # the end of the exploration
-    c = dataclasses.replace(cfg, acquisition="normal", duration=6.0)
+    # the end of the exploration. In float32, JAX's default (the rest of the file runs x64);
+    # the exploration ends on the -y face; the desired normal is the top face's, next to it (on
+    # the opposite face a(x) = -1 has no gradient to ascend). Measured: found at 9.2 s.
+    c = dataclasses.replace(cfg, acquisition="normal", duration=12.0)
     explore = 1.5
-    out = find_normals(
-        scene, c, jax.random.key(0), normals=((0.0, 1.0, 0.0),), loop="c", explore=explore
-    )
+    with jax.enable_x64(False):
+        out = find_normals(
+            scene, c, jax.random.key(0), normals=((0.0, 0.0, 1.0),), loop="c", explore=explore
+        )
+    assert out.result.gp.X.dtype == np.float32
     r, (s1,) = out.result, out.steps
     t0 = float(r.first_contact_time)
     h = out.history
     # no normal-finding check before the exploration is over
     assert len(h["t"]) > 0 and h["t"][0] >= t0 + explore - 1e-6, (h["t"][:3], t0)
     assert s1.found and s1.a > 0.95, s1
+    assert s1.true_cos > 0.9, s1  # the model was right: the true normal there is the top's
     assert s1.t >= t0 + explore
     # the step starts where the exploration ended, not at the first contact
     i = np.flatnonzero(np.asarray(r.gp.y)[: int(r.gp.n)] == 0)[0]
