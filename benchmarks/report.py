@@ -696,6 +696,32 @@ def update_scale(res: dict) -> str:
     return out + settings_line(data, "update_latency_scale.json", what)
 
 
+def update_scale_sync(res: dict) -> str:
+    """The scale section again with every call on the calling thread
+    (``update_latency.py --scale-only --sync-dispatch``): the small-n cost of the hand-off to
+    XLA's worker thread, against the default (asynchronous) run."""
+    data = res["update_latency_scale_sync.json"]
+    base = res["update_latency_scale.json"]["results"]["scale"]["entries"]
+    med = lambda e, k: e[k]["timing"]["median"]  # noqa: E731
+    by = {(e["dtype"], e["n"]): e for e in base}
+    head = ["dtype", "n", "add (sync)", "add (default)", "SciPy solve (floor)", "add / floor"]
+    head += ["empty call (sync)", "fused (sync)", "Hz (fused, sync)"]
+    rows = []
+    for e in data["results"]["scale"]["entries"]:
+        add, floor = med(e, "add"), med(e, "scipy_solve")
+        b = by.get((e["dtype"], e["n"]))
+        rows.append(
+            [e["dtype"], str(e["n"]), seconds(add), seconds(med(b, "add")) if b else "-"]
+            + [seconds(floor), f"{add / floor:.2f}x", seconds(med(e, "dispatch"))]
+            + [seconds(med(e, "add_greedy_fused")), f"{1 / med(e, 'add_greedy_fused'):.0f}"]
+        )
+    what = (
+        "`jax_cpu_enable_async_dispatch=False`, otherwise the settings of the table above "
+        "(its add in the default column, from `update_latency_scale.json`)"
+    )
+    return table(head, rows) + "\n\n" + settings_line(data, "update_latency_scale_sync.json", what)
+
+
 def planning(res: dict) -> str:
     """Global re-plan and mesh-with-variance latency (``benchmarks/planning.py``): the paper's
     planner against the fast one, plan quality, ``extract_mesh`` settings, targets."""
@@ -974,6 +1000,10 @@ SECTIONS: dict[str, tuple[tuple[str, ...], Callable[[dict], str]]] = {
     "shapes_x1": (("shapes_x1.json", "shapes_8m.json"), shapes_scale),
     "update_latency": (("update_latency.json",), update_latency),
     "update_scale": (("update_latency_scale.json",), update_scale),
+    "update_scale_sync": (
+        ("update_latency_scale_sync.json", "update_latency_scale.json"),
+        update_scale_sync,
+    ),
     "extract_mesh": (("update_latency.json",), extract_mesh),
     "exploration": (("exploration.json",), exploration),
     "normals_latency": (("normals.json",), normals_latency),

@@ -5,6 +5,8 @@ Run from the repository root::
     .venv/bin/python benchmarks/update_latency.py            # full run, ~20 min on 2 cores
     .venv/bin/python benchmarks/update_latency.py --quick    # n = 256, 512, 1024 only, < 2 min
     .venv/bin/python benchmarks/update_latency.py --scale-only   # the scale section, ~5 min
+    .venv/bin/python benchmarks/update_latency.py --scale-only --sync-dispatch   # the same,
+        # every call on the calling thread (update_latency_scale_sync.json)
     .venv/bin/python benchmarks/update_latency.py --out /tmp/ul.json
 
 The scale section (``_update_scale.py``, first in a full run) judges the targets of issue 12 at
@@ -628,10 +630,22 @@ def main(argv=None) -> int:
         help="n of the scale section (capacity 2n), comma-separated",
     )
     ap.add_argument("--scale-repeats", type=int, default=32, help="calls per median (>= 20)")
+    ap.add_argument(
+        "--sync-dispatch",
+        action="store_true",
+        help="run every call on the calling thread (jax_cpu_enable_async_dispatch=False: no "
+        "hand-off to XLA's worker thread); with --scale-only, default output "
+        "update_latency_scale_sync.json",
+    )
     args = ap.parse_args(argv)
+    if args.sync_dispatch:
+        # before the first computation: the CPU client reads it when it dispatches
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
     results_dir = Path(__file__).resolve().parent / "results"
     if args.out is None:
         name = "update_latency_scale.json" if args.scale_only else "update_latency.json"
+        if args.sync_dispatch:
+            name = name.replace(".json", "_sync.json")
         args.out = str(results_dir / name)
     sizes = [256, 512, 1024] if args.quick else [256, 512, 1024, 2048, 4096]
     dtypes = [np.float64, np.float32]
@@ -644,6 +658,7 @@ def main(argv=None) -> int:
         scale_only=args.scale_only,
         scale_sizes=scale_sizes,
         scale_repeats=args.scale_repeats,
+        sync_dispatch=args.sync_dispatch,
     )
     warnings.filterwarnings("ignore", message="Some donated buffers were not usable")
     scale = _update_scale.run(bench, scale_sizes, args.scale_repeats)

@@ -59,15 +59,17 @@ def solver(upper, method):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_solves_match_dense_reference(dtype, method):
-    """n = 0, 1, not a multiple of the kernels' 4-column blocks, and n = cap; a vector, a few
-    columns (one pass of the kernel) and more than the kernel takes (BLAS trsm)."""
-    cap = 23
+    """n = 0, 1, fewer than one of the forward kernel's 12-column sweeps, one or more sweeps
+    with leftover columns and rows (vector tails in both dtypes), and n = cap; a vector, a few
+    columns and the widest block the kernel takes in one pass (16), and more than that (BLAS
+    trsm)."""
+    cap = 61
     rng = np.random.default_rng(1)
     fns = {up: solver(up, method) for up in (False, True)}
-    for n in (0, 1, 6, 17, cap):
+    for n in (0, 1, 6, 17, 24, 43, cap):
         Lt, L = factor(n, cap, dtype, seed=n)
         for up, f in fns.items():
-            for shape in ((cap,), (cap, 3), (cap, 20)):
+            for shape in ((cap,), (cap, 3), (cap, 16), (cap, 20)):
                 b = rng.normal(size=shape).astype(dtype)
                 x = f(jnp.asarray(Lt), jnp.asarray(b), n)
                 assert x.dtype == dtype and x.shape == b.shape

@@ -11,8 +11,8 @@
  *
  * Kernels (GCC/Clang vector extensions, 32-byte vectors; an x86-64-v3 (AVX2 + FMA) and a
  * baseline clone picked at load time on x86-64; built with -ffp-contract=fast, as -std=c11
- * otherwise leaves every a * b + c unfused): forward substitution column-oriented, 4 columns of L per sweep, with the
- * loads of L shared by up to 16 right-hand sides (so one pass over L serves them all; BLAS trsv
+ * otherwise leaves every a * b + c unfused): forward substitution column-oriented, 12 columns
+ * of L per sweep, with the loads of L shared by up to 16 right-hand sides (so one pass over L serves them all; BLAS trsv
  * reads L once per right-hand side, and OpenBLAS trsm with few right-hand sides runs at half the
  * bandwidth); back substitution as 4 dot products with contiguous columns of L per step, one
  * column at a time. Wider blocks go to BLAS trsm through the function pointers of
@@ -74,45 +74,47 @@ typedef float vs __attribute__((vector_size(32)));
   }                                                                                              \
   INLINE void P##_st(T* p, V v) { memcpy(p, &v, sizeof v); }                                     \
                                                                                                  \
-  /* L X = B for M columns X[r * ldx + i]: column-oriented, 4 columns of L per sweep; the      \
-     loads of L are shared by all M right-hand sides, so L is read once. */                     \
+  /* L X = B for M columns X[r * ldx + i]: column-oriented, 12 columns of L per sweep; the     \
+     loads of L are shared by all M right-hand sides, so L is read once, and each sweep reads  \
+     and writes the right-hand sides below it once (12 columns rather than 4 per sweep: M = 4  \
+     ran 35 % faster at n = 5000, the right-hand sides' traffic was the bound). */             \
   CLONES static void P##_fwd(const T* L, int64_t ld, int64_t n, T* X, int64_t ldx, int64_t M,   \
-                             T* coef /* 4 M scratch */) {                                        \
+                             T* coef /* 12 M scratch */) {                                       \
     int64_t j = 0;                                                                               \
-    for (; j + 4 <= n; j += 4) {                                                                 \
-      const T* c0 = L + j * ld;                                                                  \
-      const T* c1 = c0 + ld;                                                                     \
-      const T* c2 = c1 + ld;                                                                     \
-      const T* c3 = c2 + ld;                                                                     \
-      for (int64_t r = 0; r < M; r++) {                                                          \
+    for (; j + 12 <= n; j += 12) {                                                               \
+      const T* c = L + j * ld;                                                                   \
+      for (int64_t r = 0; r < M; r++) { /* the 12 x 12 diagonal block, by rows */               \
         T* x = X + r * ldx + j;                                                                  \
-        const T a = x[0] / c0[j];                                                                \
-        const T b = (x[1] - c0[j + 1] * a) / c1[j + 1];                                          \
-        const T c = (x[2] - c0[j + 2] * a - c1[j + 2] * b) / c2[j + 2];                          \
-        const T d = (x[3] - c0[j + 3] * a - c1[j + 3] * b - c2[j + 3] * c) / c3[j + 3];          \
-        x[0] = a;                                                                                \
-        x[1] = b;                                                                                \
-        x[2] = c;                                                                                \
-        x[3] = d;                                                                                \
-        coef[4 * r] = a;                                                                         \
-        coef[4 * r + 1] = b;                                                                     \
-        coef[4 * r + 2] = c;                                                                     \
-        coef[4 * r + 3] = d;                                                                     \
+        for (int q = 0; q < 12; q++) {                                                           \
+          T s = x[q];                                                                            \
+          for (int p = 0; p < q; p++) s -= c[p * ld + j + q] * x[p];                             \
+          x[q] = s / c[q * ld + j + q];                                                          \
+          coef[12 * r + q] = x[q];                                                               \
+        }                                                                                        \
       }                                                                                          \
-      int64_t i = j + 4;                                                                         \
+      const T *c0 = c, *c1 = c0 + ld, *c2 = c1 + ld, *c3 = c2 + ld, *c4 = c3 + ld,              \
+              *c5 = c4 + ld, *c6 = c5 + ld, *c7 = c6 + ld, *c8 = c7 + ld, *c9 = c8 + ld,        \
+              *c10 = c9 + ld, *c11 = c10 + ld;                                                   \
+      int64_t i = j + 12;                                                                        \
       for (; i + W <= n; i += W) {                                                               \
         const V l0 = P##_ld(c0 + i), l1 = P##_ld(c1 + i), l2 = P##_ld(c2 + i),                   \
-                l3 = P##_ld(c3 + i);                                                             \
+                l3 = P##_ld(c3 + i), l4 = P##_ld(c4 + i), l5 = P##_ld(c5 + i),                   \
+                l6 = P##_ld(c6 + i), l7 = P##_ld(c7 + i), l8 = P##_ld(c8 + i),                   \
+                l9 = P##_ld(c9 + i), l10 = P##_ld(c10 + i), l11 = P##_ld(c11 + i);               \
         for (int64_t r = 0; r < M; r++) {                                                        \
-          const T* k = coef + 4 * r;                                                             \
+          const T* k = coef + 12 * r;                                                            \
           T* x = X + r * ldx + i;                                                                \
-          P##_st(x, P##_ld(x) - (l0 * k[0] + l1 * k[1] + l2 * k[2] + l3 * k[3]));                \
+          P##_st(x, P##_ld(x) - ((l0 * k[0] + l1 * k[1] + l2 * k[2] + l3 * k[3]) +               \
+                                 (l4 * k[4] + l5 * k[5] + l6 * k[6] + l7 * k[7]) +               \
+                                 (l8 * k[8] + l9 * k[9] + l10 * k[10] + l11 * k[11])));          \
         }                                                                                        \
       }                                                                                          \
       for (; i < n; i++)                                                                         \
         for (int64_t r = 0; r < M; r++) {                                                        \
-          const T* k = coef + 4 * r;                                                             \
-          X[r * ldx + i] -= c0[i] * k[0] + c1[i] * k[1] + c2[i] * k[2] + c3[i] * k[3];           \
+          const T* k = coef + 12 * r;                                                            \
+          T s = 0;                                                                               \
+          for (int q = 0; q < 12; q++) s += c[q * ld + i] * k[q];                                \
+          X[r * ldx + i] -= s;                                                                   \
         }                                                                                        \
     }                                                                                            \
     for (; j < n; j++) {                                                                         \
@@ -179,14 +181,14 @@ typedef float vs __attribute__((vector_size(32)));
      scratch copy (forward: all columns in one pass over L). 0 on success, -1 out of memory. */  \
   static int P##_solve(int upper, const T* L, int64_t ld, int64_t n, T* X, int64_t m) {          \
     if (m == 1) {                                                                                \
-      T coef[4];                                                                                 \
+      T coef[12];                                                                                \
       if (upper)                                                                                 \
         P##_bwd(L, ld, n, X);                                                                    \
       else                                                                                       \
         P##_fwd(L, ld, n, X, n, 1, coef);                                                        \
       return 0;                                                                                  \
     }                                                                                            \
-    T* S = (T*)malloc((size_t)(n * m + 4 * m) * sizeof(T));                                      \
+    T* S = (T*)malloc((size_t)(n * m + 12 * m) * sizeof(T));                                     \
     if (S == NULL) return -1;                                                                    \
     for (int64_t i = 0; i < n; i++)                                                              \
       for (int64_t r = 0; r < m; r++) S[r * n + i] = X[i * m + r];                               \
