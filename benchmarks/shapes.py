@@ -52,13 +52,14 @@ TRAVELS = (0.5, 1.0, 2.0, 4.0, 8.0)
 STRATEGIES = (
     "greedy",
     "global",
+    "global_touch",
     "greedy_global",
     "coverage",
     "level_set",
     "random_probe",
     "active_probe",
 )
-SLIDING = ("greedy", "global", "greedy_global", "coverage", "level_set")
+SLIDING = ("greedy", "global", "global_touch", "greedy_global", "coverage", "level_set")
 PROBING = ("random_probe", "active_probe")
 
 

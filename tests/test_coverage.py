@@ -12,6 +12,7 @@ import jaxgpis as gp
 from jaxgpis import acquisition as A
 from jaxgpis import strategies as S
 from jaxgpis.strategies.policies import Observation, PlanKind
+from jaxgpis.surface import planning_mesh
 
 BOUNDS = np.array([[-0.35] * 3, [0.35] * 3])
 
@@ -143,6 +144,51 @@ def test_a_path_that_added_no_data_is_not_planned_again(cap_state, make):
     mem = mem._replace(target=None)
     plan4, mem = policy.plan(mem, obs._replace(travel=1.01 + policy.tabu_travel + 0.01))
     np.testing.assert_allclose(np.asarray(mem.target), first)
+
+
+def test_global_touch_touches_the_target_of_a_path_it_could_not_follow(cap_state):
+    """``global_touch`` (GlobalPolicy(touch_missed=...)): a path whose execution added data,
+    skipped waypoints it could not move towards and left the probe farther than
+    ``touch_missed`` from its last waypoint (the lid inside a can's rim) is followed by a touch
+    at the path's target along the normal the planning mesh had there; a path that was
+    followed, or that went elsewhere without being blocked, is not, and the paper's global
+    strategy (``touch_missed = 0``) never touches."""
+    n0 = int(cap_state.n)
+    X = np.asarray(cap_state.X[:n0])
+    state = gp.fit(gp.GPISParams(), X, np.asarray(cap_state.y[:n0]), capacity=n0 + 8)
+    p = X[0]
+    obs = Observation(state, p, 1.0, False, BOUNDS)
+    # the path's execution added rows (min_samples of them): it did not fail
+    grown = gp.add(gp.add(state, X[1] * 1.001, 0.0), X[2] * 1.001, 0.0)
+    for touch_missed, expect in ((0.03, PlanKind.TOUCH), (0.0, PlanKind.PATH)):
+        policy = S.GlobalPolicy(plan_resolution=16, touch_missed=touch_missed)
+        plan1, mem = policy.plan(policy.init(0), obs)
+        assert plan1.kind == PlanKind.PATH
+        np.testing.assert_allclose(mem.end, plan1.waypoints[-1])
+        target, normal = np.asarray(mem.target), np.asarray(mem.normal)
+        mesh = planning_mesh(state, BOUNDS, 16)
+        k = int(np.argmin(np.linalg.norm(mesh.vertices - target, axis=1)))
+        np.testing.assert_allclose(normal, mesh.normals[k], atol=1e-6)
+        # the probe ended where it started: far from the path's end
+        assert np.linalg.norm(p - mem.end) > 0.03
+        # ... but skipped none of its waypoints: it went elsewhere, it was not blocked
+        plan_, _ = policy.plan(mem, obs._replace(state=grown, travel=1.2))
+        assert plan_.kind == PlanKind.PATH
+        blocked = obs._replace(state=grown, travel=1.2, skipped=2)
+        plan2, mem2 = policy.plan(mem, blocked)
+        assert plan2.kind == expect
+        if expect == PlanKind.TOUCH:
+            np.testing.assert_allclose(plan2.target, target)
+            np.testing.assert_allclose(plan2.normal, normal)
+            assert mem2.target is None  # a touch is not a path that could fail
+            # the same target missed again after its touch: tabu instead of another touch
+            again = mem._replace(touched=mem2.touched)
+            plan4, mem4 = policy.plan(again, blocked._replace(travel=1.3))
+            assert plan4.kind == PlanKind.GREEDY and len(mem4.tabu) == 1
+            np.testing.assert_allclose(mem4.tabu[0][:3], target)
+        # a path that was followed (the probe at its last waypoint) is never followed by a touch
+        plan3, _ = policy.plan(mem, blocked._replace(position=mem.end))
+        assert plan3.kind == PlanKind.PATH
 
 
 @pytest.mark.slow

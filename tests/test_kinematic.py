@@ -318,3 +318,33 @@ def test_a_slide_in_chunks_is_the_slide_in_one_call(kind):
     for a, b in ((slide.state.Lt, one.state.Lt), (slide.state.w, one.state.w)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert float(slide.travel) == float(one.travel) and int(slide.waypoint) == int(one.waypoint)
+
+
+def test_path_slide_counts_the_waypoints_it_skips_as_blocked():
+    """``Slide.skipped`` counts waypoints skipped because the step towards them could not move
+    the probe (what ``global_touch`` reads as a path it could not follow): a GP that believes
+    the sphere's side is the plane y = 0 puts the first waypoint, straight out of the sphere,
+    in its tangent plane; every step towards it leaves the sphere and projects back onto the
+    same point, so it is skipped (1), and the second, along the sphere, is reached (0)."""
+    import jaxgpis as gp
+    from jaxgpis.sim import ideal
+
+    sphere = shapes.Sphere(radius=0.15)
+    state = gp.init(gp.GPISParams(), 64, 3)
+    for x in np.linspace(0.05, 0.25, 5):
+        for z in np.linspace(-0.1, 0.1, 5):
+            state = gp.add(state, jnp.array([x, 0.0, z]), 0.0)
+    state = gp.add(state, jnp.array([0.15, 0.2, 0.0]), 1.0)
+    p0 = jnp.array([0.15, 0.0, 0.0])
+    assert float(gp.normal(state, p0)[1]) > 0.99  # the GP's normal is +y, the sphere's +x
+    out, along = jnp.array([0.3, 0.0, 0.0]), jnp.array([0.1, 0.0, 0.112])
+    kw = dict(shape=sphere, max_steps=40)
+    until, spacing = jnp.asarray(1.0), jnp.asarray(0.01)
+    for wps, skipped in (((out, along), 1), ((along,), 0)):
+        wp = jnp.stack(wps)
+        slide, _, count = ideal.path_slide(
+            ideal.Slide.start(state, p0), wp, jnp.int32(len(wps)), until, spacing, **kw
+        )
+        assert int(slide.skipped) == skipped
+        assert int(slide.waypoint) == len(wps) and int(count) > 5
+        assert float(jnp.linalg.norm(slide.p - along)) < 0.03  # it slid to the second one

@@ -41,6 +41,7 @@ __all__ = [
 STRATEGIES = (
     "greedy",
     "global",
+    "global_touch",
     "random_probe",
     "active_probe",
     "greedy_global",

@@ -221,6 +221,8 @@ class Slide(NamedTuple):
         travel: travel so far (m).
         blocked: steps in a row that could not move the probe.
         waypoint: index of the next waypoint (path segments).
+        skipped: waypoints skipped because the step towards them could not move the probe
+            (path segments; zero for a carry built without it).
     """
 
     state: GPISState
@@ -229,13 +231,14 @@ class Slide(NamedTuple):
     travel: jax.Array
     blocked: jax.Array
     waypoint: jax.Array
+    skipped: Any = 0
 
     @classmethod
     def start(cls, state: GPISState, p, prev=None, travel=0.0) -> Slide:
         p = jnp.asarray(p, state.dtype)
         prev = jnp.zeros(3, state.dtype) if prev is None else jnp.asarray(prev, state.dtype)
         zero = jnp.zeros((), jnp.int32)
-        return cls(state, p, prev, jnp.asarray(travel, state.dtype), zero, zero)
+        return cls(state, p, prev, jnp.asarray(travel, state.dtype), zero, zero, zero)
 
 
 class _Loop(NamedTuple):
@@ -269,7 +272,8 @@ def _advance(
     path = loop.path.at[jnp.minimum(loop.count, loop.path.shape[0] - 1)].set(p_new)
     blocked = jnp.where(moved, 0, sl.blocked + 1)
     wp = sl.waypoint if waypoint is None else waypoint
-    sl = Slide(state, p_new, d, sl.travel + step, blocked, wp)
+    sl = sl._replace(state=state, p=p_new, prev=d, travel=sl.travel + step, blocked=blocked)
+    sl = sl._replace(waypoint=wp)
     return _Loop(sl, path, loop.count + moved.astype(jnp.int32), loop.steps + 1)
 
 
@@ -316,6 +320,7 @@ def greedy_slide(
         return _advance(c, shape, p_new, d, spacing, normals, magnitude, free=free)
 
     dtype = slide.state.dtype
+    slide = slide._replace(skipped=jnp.asarray(slide.skipped, jnp.int32))
     c = _Loop(slide, jnp.zeros((max_steps + 1, 3), dtype), jnp.int32(0), jnp.int32(0))
     c = jax.lax.while_loop(cond, body, c)
     return c.slide, c.path, c.count
@@ -361,9 +366,13 @@ def path_slide(
         out = _advance(c, shape, p_new, d, spacing, normals, magnitude, waypoint=nxt, free=free)
         # reaching a waypoint is not a blocked step
         blocked = jnp.where(reached, sl.blocked, out.slide.blocked)
-        return out._replace(slide=out.slide._replace(blocked=blocked, prev=sl.prev))
+        skipped = out.slide.skipped + (~reached & ~moved).astype(jnp.int32)
+        return out._replace(
+            slide=out.slide._replace(blocked=blocked, prev=sl.prev, skipped=skipped)
+        )
 
     dtype = slide.state.dtype
+    slide = slide._replace(skipped=jnp.asarray(slide.skipped, jnp.int32))
     c = _Loop(slide, jnp.zeros((max_steps + 1, 3), dtype), jnp.int32(0), jnp.int32(0))
     c = jax.lax.while_loop(cond, body, c)
     return c.slide, c.path, c.count

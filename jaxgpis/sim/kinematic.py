@@ -82,6 +82,9 @@ Hausdorff error is that of a run at the origin (0.27 m against 0.22-0.28 m from 
 
 _MAX_WAYPOINTS = 512
 _MAX_IDLE_PLANS = 3  # plans in a row without travel before a run gives up ("stalled")
+#: ``"global_touch"``: a path that ended more than this many ``spacing`` from its last
+#: waypoint is followed by a touch at its target (:class:`policies.GlobalPolicy`)
+TOUCH_MISSED_SPACINGS = 3.0
 
 
 @functools.lru_cache(maxsize=16)
@@ -106,6 +109,17 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
     if strategy == "global":
         return policies.GlobalPolicy(
             acquisition, cfg.t_star, cfg.min_horizon, cfg.plan_resolution, cfg.spacing, **tabu
+        )
+    if strategy == "global_touch":
+        return policies.GlobalPolicy(
+            acquisition,
+            cfg.t_star,
+            cfg.min_horizon,
+            cfg.plan_resolution,
+            cfg.spacing,
+            touch_missed=TOUCH_MISSED_SPACINGS * cfg.spacing,
+            name="global_touch",
+            **tabu,
         )
     if strategy == "greedy_global":
         return policies.GreedyGlobal(
@@ -585,9 +599,9 @@ def drive(run: Run, rec: Recorder, policy: Policy, p: np.ndarray) -> str:
     pstate = policy.init(run.seed)
     travel, stalled, idle = 0.0, False, 0
     slide = ideal.Slide.start(run.state, p)
-    last_kind = None
+    last_kind, skipped = None, 0
     while travel < run.budget - 1e-9:
-        obs = Observation(run.state, np.asarray(p), travel, stalled, run.bounds)
+        obs = Observation(run.state, np.asarray(p), travel, stalled, run.bounds, skipped)
         plan, pstate = policy.plan(pstate, obs)
         start = travel
         if plan.kind == PlanKind.TOUCH:
@@ -622,6 +636,7 @@ def drive(run: Run, rec: Recorder, policy: Policy, p: np.ndarray) -> str:
                 if done or float(slide.travel) >= run.budget - 1e-9:
                     break
         last_kind = plan.kind
+        skipped = int(slide.skipped) if plan.kind == PlanKind.PATH else 0
         run.escape = plan.kind != PlanKind.TOUCH and travel - start < run.cfg.spacing
         stalled = travel <= start + 1e-6
         idle = idle + 1 if stalled else 0

@@ -111,6 +111,9 @@ class Observation(NamedTuple):
         travel: travel so far (m).
         stalled: True when the previous plan did not move the probe.
         bounds: ``(2, 3)`` workspace box (for meshing the estimate).
+        skipped: waypoints of the previous plan (a ``PATH``) that were skipped because the
+            probe could not move towards them (0 for other plans, or a simulator that does not
+            tell).
     """
 
     state: GPISState
@@ -118,6 +121,7 @@ class Observation(NamedTuple):
     travel: float
     stalled: bool
     bounds: np.ndarray
+    skipped: int = 0
 
 
 class Policy(Protocol):
@@ -206,11 +210,20 @@ class GlobalMemory(NamedTuple):
         target: ``(3,)`` target of the last path, or None.
         tabu: targets that a path failed to reach, each ``(x, y, z, travel)`` (travel when it
             failed); they are not chosen again for ``tabu_travel`` metres.
+        end: ``(3,)`` last waypoint of the last path (where it should have left the probe), or
+            None.
+        normal: ``(3,)`` estimated normal at ``target`` (the approach of a re-touch), or None.
+        touched: targets touched after a path missed them, each ``(x, y, z, travel)``; a
+            target within ``tabu_radius`` of one that is missed again is not touched again but
+            becomes tabu (for ``tabu_travel`` metres, as the touched ones are remembered).
     """
 
     n: int = -1
     target: np.ndarray | None = None
     tabu: tuple = ()
+    end: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    touched: tuple = ()
 
     def update(self, obs: Observation, min_samples: int, tabu_travel: float):
         """``(failed, tabu)`` at a new plan: whether the last path failed (it added fewer
@@ -244,6 +257,14 @@ class GlobalPolicy:
     remembered (:class:`GlobalMemory`) and vertices within ``tabu_radius`` of it are not targets
     again for ``tabu_travel`` metres; the policy slides greedily once before re-planning.
 
+    With ``touch_missed > 0`` (strategy ``"global_touch"``), a path that ended more than
+    ``touch_missed`` from its last waypoint -- the probe slid, but could not follow it: each
+    step towards a waypoint over a part of the estimate that bulges above the object lifted
+    off, fell back onto the object beside it and skipped the waypoint (the lid inside a can's
+    raised rim) -- is followed by a touch: the probe lifts off and touches down at the path's
+    target along its estimated normal, where the world's touch costs its lift-off (the
+    simulator's ``lift_cost``) plus the straight move. The paper's strategy never touches.
+
     Attributes:
         acquisition: ``a(state, x)``.
         t_star: fraction of each path travelled before re-planning.
@@ -253,6 +274,10 @@ class GlobalPolicy:
         min_samples: a path that added fewer rows than this failed.
         tabu_radius: radius (m) around a failed target excluded from targets.
         tabu_travel: travel (m) after which a failed target may be chosen again.
+        touch_missed: touch a path's target when the path ended farther than this (m) from
+            its last waypoint; 0: never (the paper's strategy).
+        touch_min_skipped: ... and at least this many of its waypoints were skipped because
+            the probe could not move towards them (``Observation.skipped``).
     """
 
     acquisition: Acquisition = variance
@@ -263,6 +288,8 @@ class GlobalPolicy:
     min_samples: int = 2
     tabu_radius: float = 0.1
     tabu_travel: float = 1.0
+    touch_missed: float = 0.0
+    touch_min_skipped: int = 1
     name: str = "global"
 
     def init(self, seed: int) -> GlobalMemory:
@@ -288,17 +315,35 @@ class GlobalPolicy:
         mem = GlobalMemory() if pstate is None else pstate
         n = int(obs.state.n)
         failed, tabu = mem.update(obs, self.min_samples, self.tabu_travel)
+        touched = tuple(t for t in mem.touched if obs.travel - t[3] < self.tabu_travel)
         greedy = Plan.greedy(self.acquisition, replan_after=self.min_horizon)
         if obs.stalled or failed:
-            return greedy, GlobalMemory(n, None, tabu)
+            return greedy, GlobalMemory(n, None, tabu, touched=touched)
+        if self.touch_missed > 0 and mem.target is not None and mem.end is not None:
+            missed = float(np.linalg.norm(np.asarray(obs.position, float) - mem.end))
+            if missed > self.touch_missed and obs.skipped >= self.touch_min_skipped:
+                target = np.asarray(mem.target, float)
+                near = GlobalMemory.points(touched) - target
+                if len(near) and float(np.min(np.linalg.norm(near, axis=1))) < self.tabu_radius:
+                    # touched there already, and still no path leads there (the estimate
+                    # bulges beyond the object, where a touch lands beside it): give it up
+                    # for tabu_travel, as a failed path's target
+                    tabu = (*tabu, (*target, obs.travel))
+                    return greedy, GlobalMemory(n, None, tabu, touched=touched)
+                touched = (*touched, (*target, obs.travel))
+                plan = Plan.touch(target, mem.normal)
+                return plan, GlobalMemory(n, None, tabu, touched=touched)
         mesh = self.planning_mesh(obs)
         if mesh.is_empty:
-            return greedy, GlobalMemory(n, None, tabu)
+            return greedy, GlobalMemory(n, None, tabu, touched=touched)
         path = self.find_path(obs, mesh, GlobalMemory.points(tabu))
         pts = truncate_path(path.points, self.t_star, self.min_horizon)
         if len(pts) < 2 and path.length < self.spacing:
             pts = path.points
-        return Plan.path(pts), GlobalMemory(n, mesh.vertices[path.target], tabu)
+        k = path.target
+        end = np.asarray(pts[-1], float)
+        memory = GlobalMemory(n, mesh.vertices[k], tabu, end, mesh.normals[k], touched)
+        return Plan.path(pts), memory
 
 
 @dataclasses.dataclass(frozen=True)
