@@ -542,6 +542,14 @@ def main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true", help="skip runs already in the JSONL")
     ap.add_argument("--tag", default="shapes", help="results file stem")
     ap.add_argument(
+        "--targets-for",
+        metavar="STRATEGY:MODEL",
+        default=None,
+        help="judge the targets for this configuration instead of the recommended one; the "
+        "summary and table go to TAG_targets_STRATEGY_MODEL.json / .md (the run logs stay "
+        "TAG's)",
+    )
+    ap.add_argument(
         "--table-only", action="store_true", help="print the table of the saved summary and exit"
     )
     ap.add_argument(
@@ -584,6 +592,14 @@ def main(argv=None) -> int:
         ]
     strategies = tuple(dict.fromkeys(s for s, _ in configs))
     models = tuple(dict.fromkeys(m for _, m in configs))
+    judged = None  # --targets-for: (strategy, model)
+    if args.targets_for is not None:
+        try:
+            (judged,) = parse_configs([args.targets_for])
+        except ValueError as e:
+            ap.error(str(e).replace("--configs", "--targets-for"))
+        if judged not in configs:
+            ap.error(f"--targets-for {args.targets_for}: not one of the runs' configurations")
     shard = None
     if args.shard is not None:
         try:
@@ -658,6 +674,10 @@ def main(argv=None) -> int:
     ]
     rows = summarise(runs, budget, cps)
     rec_model, rec_strategy = kinematic.RECOMMENDED_MODEL, kinematic.RECOMMENDED_STRATEGY
+    stem = args.tag
+    if judged is not None:
+        rec_strategy, rec_model = judged
+        stem = f"{args.tag}_targets_{rec_strategy}_{rec_model}"
     print("metric floors (the true surface meshed on the runs' grid) ...", flush=True)
     floor = floors(objects, settings, args.scale)
     checks = targets(rows, rec_model, rec_strategy, budget, floor) if rec_model in models else []
@@ -679,7 +699,9 @@ def main(argv=None) -> int:
             "hausdorff_samples": args.hausdorff_samples,
             "dtype": "float64",
             "simulator": "idealised (jaxgpis.sim.kinematic)",
+            # the configuration the targets judge (the recommended one unless --targets-for)
             "recommended": {"model": rec_model, "strategy": rec_strategy},
+            "targets_for_recommended": judged is None,
         },
         "machine": {
             "platform": platform.platform(),
@@ -700,11 +722,11 @@ def main(argv=None) -> int:
         "targets": [{"target": t, "pass": ok} for t, ok in checks],
         "seconds": time.perf_counter() - t_start,
     }
-    atomic_write(results_dir / f"{args.tag}.json", json.dumps(summary, indent=1, default=float))
+    atomic_write(results_dir / f"{stem}.json", json.dumps(summary, indent=1, default=float))
     table = markdown(summary)
-    atomic_write(results_dir / f"{args.tag}.md", table + "\n")
+    atomic_write(results_dir / f"{stem}.md", table + "\n")
     print(table)
-    print(f"wrote {results_dir / (args.tag + '.json')} and {jsonl}")
+    print(f"wrote {results_dir / (stem + '.json')} and {jsonl}")
     return 0
 
 

@@ -11,6 +11,7 @@ from scipy.sparse.csgraph import shortest_path
 import jaxgpis as gp
 from jaxgpis import acquisition as A
 from jaxgpis import strategies as S
+from jaxgpis.priors import fit_prior
 from jaxgpis.strategies.policies import Observation, PlanKind
 from jaxgpis.surface import planning_mesh
 
@@ -151,8 +152,9 @@ def test_global_touch_touches_the_target_of_a_path_it_could_not_follow(cap_state
     skipped waypoints it could not move towards and left the probe farther than
     ``touch_missed`` from its last waypoint (the lid inside a can's rim) is followed by a touch
     at the path's target along the normal the planning mesh had there; a path that was
-    followed, or that went elsewhere without being blocked, is not, and the paper's global
-    strategy (``touch_missed = 0``) never touches."""
+    followed, or that went elsewhere without being blocked, is not, nor (by default) one on a
+    model without a fitted prior mean, and the paper's global strategy (``touch_missed = 0``)
+    never touches."""
     n0 = int(cap_state.n)
     X = np.asarray(cap_state.X[:n0])
     state = gp.fit(gp.GPISParams(), X, np.asarray(cap_state.y[:n0]), capacity=n0 + 8)
@@ -160,8 +162,16 @@ def test_global_touch_touches_the_target_of_a_path_it_could_not_follow(cap_state
     obs = Observation(state, p, 1.0, False, BOUNDS)
     # the path's execution added rows (min_samples of them): it did not fail
     grown = gp.add(gp.add(state, X[1] * 1.001, 0.0), X[2] * 1.001, 0.0)
-    for touch_missed, expect in ((0.03, PlanKind.TOUCH), (0.0, PlanKind.PATH)):
-        policy = S.GlobalPolicy(plan_resolution=16, touch_missed=touch_missed)
+    # the cap's model has no prior mean: touch_after_prior=False lets it touch, the default not
+    cases = (
+        (0.03, False, PlanKind.TOUCH),
+        (0.0, False, PlanKind.PATH),
+        (0.03, True, PlanKind.PATH),
+    )
+    for touch_missed, after_prior, expect in cases:
+        policy = S.GlobalPolicy(
+            plan_resolution=16, touch_missed=touch_missed, touch_after_prior=after_prior
+        )
         plan1, mem = policy.plan(policy.init(0), obs)
         assert plan1.kind == PlanKind.PATH
         np.testing.assert_allclose(mem.end, plan1.waypoints[-1])
@@ -186,6 +196,11 @@ def test_global_touch_touches_the_target_of_a_path_it_could_not_follow(cap_state
             plan4, mem4 = policy.plan(again, blocked._replace(travel=1.3))
             assert plan4.kind == PlanKind.GREEDY and len(mem4.tabu) == 1
             np.testing.assert_allclose(mem4.tabu[0][:3], target)
+        if after_prior:  # the same model with a fitted shape prior: the default touches
+            shaped = gp.set_prior(grown, fit_prior(X[:-2]))
+            assert float(shaped.prior.weight) != 0.0
+            plan5, _ = policy.plan(mem, blocked._replace(state=shaped))
+            assert plan5.kind == PlanKind.TOUCH
         # a path that was followed (the probe at its last waypoint) is never followed by a touch
         plan3, _ = policy.plan(mem, blocked._replace(position=mem.end))
         assert plan3.kind == PlanKind.PATH

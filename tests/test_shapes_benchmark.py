@@ -49,7 +49,8 @@ def _call(*args) -> int:
 
 
 @pytest.fixture(scope="module")
-def summary(tmp_path_factory):
+def runs_dir(tmp_path_factory):
+    """A results folder with two shards' run logs (no summary yet)."""
     d = tmp_path_factory.mktemp("results")
     s, m = REC.split(":")
     mine = [
@@ -70,6 +71,12 @@ def summary(tmp_path_factory):
             json.dumps(r) for r in recs
         ]
         (d / f"shapes_runs.{i}of2.jsonl").write_text("\n".join(lines) + "\n")
+    return d
+
+
+@pytest.fixture(scope="module")
+def summary(runs_dir):
+    d = runs_dir
     rc = _call(
         "--objects", "box", "--configs", REC, "random_probe:paper", "active_probe:paper",
         "--seeds", "3", "--budget", "4", "--checkpoints", *map(str, CPS),
@@ -187,3 +194,28 @@ def test_scale_scales_the_objects_and_refuses_mixed_run_logs(tmp_path, capsys):
     )  # fmt: skip
     assert rc == 2
     assert "scale" in capsys.readouterr().err
+
+
+def test_targets_for_another_configuration(runs_dir, tmp_path):
+    """``--targets-for S:M`` judges the targets for a configuration that is not the recommended
+    one (here the active prober against itself and random probing) into its own summary file,
+    leaving the tag's summary alone; a configuration without runs is refused."""
+    import shutil
+
+    d = tmp_path / "results"
+    d.mkdir()
+    for f in runs_dir.glob("shapes_runs.*of2.jsonl"):
+        shutil.copy(f, d / f.name)
+    args = ["--objects", "box", "--configs", REC, "random_probe:paper", "active_probe:paper"]
+    args += ["--seeds", "3", "--budget", "4", "--checkpoints", *map(str, CPS)]
+    args += ["--results", str(d), "--summarise-only"]
+    assert _call(*args, "--targets-for", "active_probe:paper") == 0
+    assert not (d / "shapes.json").exists()
+    data = json.loads((d / "shapes_targets_active_probe_paper.json").read_text())
+    assert data["settings"]["recommended"] == {"model": "paper", "strategy": "active_probe"}
+    assert data["settings"]["targets_for_recommended"] is False
+    t = {c["target"].split(" (")[0]: c["pass"] for c in data["targets"]}
+    # the active prober's own 4 m Hausdorff (0.16 m = 21 %) misses 8 %
+    assert t["box: Hausdorff <= 8 % at 4 m"] is False
+    assert _call(*args, "--targets-for", "greedy:paper") == 2
+    assert _call(*args, "--targets-for", "nonsense") == 2

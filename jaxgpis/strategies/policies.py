@@ -258,12 +258,14 @@ class GlobalPolicy:
     again for ``tabu_travel`` metres; the policy slides greedily once before re-planning.
 
     With ``touch_missed > 0`` (strategy ``"global_touch"``), a path that ended more than
-    ``touch_missed`` from its last waypoint -- the probe slid, but could not follow it: each
-    step towards a waypoint over a part of the estimate that bulges above the object lifted
-    off, fell back onto the object beside it and skipped the waypoint (the lid inside a can's
-    raised rim) -- is followed by a touch: the probe lifts off and touches down at the path's
-    target along its estimated normal, where the world's touch costs its lift-off (the
-    simulator's ``lift_cost``) plus the straight move. The paper's strategy never touches.
+    ``touch_missed`` from its last waypoint after skipping waypoints it could not move towards
+    -- each step towards a waypoint over a part of the estimate that bulges above the object
+    lifted off, fell back onto the object beside it and skipped the waypoint (the lid inside a
+    can's raised rim) -- is followed by a touch, once the model has a fitted prior mean: the
+    probe lifts off and touches down at the path's target along its estimated normal, where
+    the world's touch costs its lift-off (the simulator's ``lift_cost``) plus the straight
+    move. A target missed again after its touch becomes tabu. The paper's strategy never
+    touches.
 
     Attributes:
         acquisition: ``a(state, x)``.
@@ -278,6 +280,10 @@ class GlobalPolicy:
             its last waypoint; 0: never (the paper's strategy).
         touch_min_skipped: ... and at least this many of its waypoints were skipped because
             the probe could not move towards them (``Observation.skipped``).
+        touch_after_prior: ... and only once the model has a fitted prior mean
+            (``state.prior`` with a non-zero shape weight): before it, the estimate bulges
+            beyond the object everywhere and a missed path says little about its target
+            (measured on the box: touches then cost the coverage of the first metres).
     """
 
     acquisition: Acquisition = variance
@@ -290,6 +296,7 @@ class GlobalPolicy:
     tabu_travel: float = 1.0
     touch_missed: float = 0.0
     touch_min_skipped: int = 1
+    touch_after_prior: bool = True
     name: str = "global"
 
     def init(self, seed: int) -> GlobalMemory:
@@ -321,7 +328,10 @@ class GlobalPolicy:
             return greedy, GlobalMemory(n, None, tabu, touched=touched)
         if self.touch_missed > 0 and mem.target is not None and mem.end is not None:
             missed = float(np.linalg.norm(np.asarray(obs.position, float) - mem.end))
-            if missed > self.touch_missed and obs.skipped >= self.touch_min_skipped:
+            prior = obs.state.prior
+            shaped = prior is not None and float(getattr(prior, "weight", 1.0)) != 0.0
+            gate = shaped or not self.touch_after_prior
+            if missed > self.touch_missed and obs.skipped >= self.touch_min_skipped and gate:
                 target = np.asarray(mem.target, float)
                 near = GlobalMemory.points(touched) - target
                 if len(near) and float(np.min(np.linalg.norm(near, axis=1))) < self.tabu_radius:
