@@ -12,11 +12,12 @@
  * Kernels (GCC/Clang vector extensions, 32-byte vectors; an x86-64-v3 (AVX2 + FMA) and a
  * baseline clone picked at load time on x86-64; built with -ffp-contract=fast, as -std=c11
  * otherwise leaves every a * b + c unfused): forward substitution column-oriented, 12 columns
- * of L per sweep, with the loads of L shared by up to 16 right-hand sides (so one pass over L serves them all; BLAS trsv
- * reads L once per right-hand side, and OpenBLAS trsm with few right-hand sides runs at half the
- * bandwidth); back substitution as 4 dot products with contiguous columns of L per step, one
- * column at a time. Wider blocks go to BLAS trsm through the function pointers of
- * scipy.linalg.cython_blas (jaxgpis_tri_set_blas); without them the own kernels take any width.
+ * of L per sweep, with the loads of L shared by up to 16 right-hand sides (so one pass over L
+ * serves them all; BLAS trsv reads L once per right-hand side, and OpenBLAS trsm with few
+ * right-hand sides runs at half the bandwidth); back substitution as 4 dot products with
+ * contiguous columns of L per step, one column at a time. Wider blocks go to BLAS trsm through
+ * the function pointers of scipy.linalg.cython_blas (jaxgpis_tri_set_blas); without them the
+ * own kernels take any width.
  */
 #include <math.h>
 #include <stdint.h>
@@ -76,8 +77,9 @@ typedef float vs __attribute__((vector_size(32)));
                                                                                                  \
   /* L X = B for M columns X[r * ldx + i]: column-oriented, 12 columns of L per sweep; the     \
      loads of L are shared by all M right-hand sides, so L is read once, and each sweep reads  \
-     and writes the right-hand sides below it once (12 columns rather than 4 per sweep: M = 4  \
-     ran 35 % faster at n = 5000, the right-hand sides' traffic was the bound). */             \
+     and writes the right-hand sides below it once (12 columns rather than 4 per sweep: with   \
+     M = 4 at n = 5000 the right-hand sides' traffic was the bound; 4.7-5.5 ms against 7.0-8.3 \
+     in a C harness, 10-15 % faster in the fused JAX step). */                                 \
   CLONES static void P##_fwd(const T* L, int64_t ld, int64_t n, T* X, int64_t ldx, int64_t M,   \
                              T* coef /* 12 M scratch */) {                                       \
     int64_t j = 0;                                                                               \
