@@ -272,8 +272,9 @@ def _advance(
     path = loop.path.at[jnp.minimum(loop.count, loop.path.shape[0] - 1)].set(p_new)
     blocked = jnp.where(moved, 0, sl.blocked + 1)
     wp = sl.waypoint if waypoint is None else waypoint
-    sl = sl._replace(state=state, p=p_new, prev=d, travel=sl.travel + step, blocked=blocked)
-    sl = sl._replace(waypoint=wp)
+    sl = sl._replace(
+        state=state, p=p_new, prev=d, travel=sl.travel + step, blocked=blocked, waypoint=wp
+    )
     return _Loop(sl, path, loop.count + moved.astype(jnp.int32), loop.steps + 1)
 
 

@@ -104,22 +104,16 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
     u = cfg.length_unit
     G = policies.GlobalPolicy  # its own defaults are the paper-scale values
     tabu = dict(tabu_radius=G.tabu_radius * u, tabu_travel=G.tabu_travel * u)
+    # the receding-horizon settings every mesh planner shares (GlobalPolicy's positional fields)
+    horizon = (cfg.t_star, cfg.min_horizon, cfg.plan_resolution, cfg.spacing)
     if strategy == "greedy":
         return policies.Greedy(acquisition, plan_resolution=cfg.plan_resolution)
     if strategy == "global":
-        return policies.GlobalPolicy(
-            acquisition, cfg.t_star, cfg.min_horizon, cfg.plan_resolution, cfg.spacing, **tabu
-        )
+        return policies.GlobalPolicy(acquisition, *horizon, **tabu)
     if strategy == "global_touch":
+        touch = TOUCH_MISSED_SPACINGS * cfg.spacing
         return policies.GlobalPolicy(
-            acquisition,
-            cfg.t_star,
-            cfg.min_horizon,
-            cfg.plan_resolution,
-            cfg.spacing,
-            touch_missed=TOUCH_MISSED_SPACINGS * cfg.spacing,
-            name="global_touch",
-            **tabu,
+            acquisition, *horizon, touch_missed=touch, name="global_touch", **tabu
         )
     if strategy == "greedy_global":
         return policies.GreedyGlobal(
@@ -127,25 +121,10 @@ def make_policy(strategy: str, cfg: ExploreConfig, acquisition: Acquisition = va
         )
     if strategy == "level_set":
         level = _level_set_acquisition(u)
-        return policies.GlobalPolicy(
-            level,
-            cfg.t_star,
-            cfg.min_horizon,
-            cfg.plan_resolution,
-            cfg.spacing,
-            name="level_set",
-            **tabu,
-        )
+        return policies.GlobalPolicy(level, *horizon, name="level_set", **tabu)
     if strategy == "coverage":
-        return coverage.CoveragePolicy(
-            acquisition,
-            cfg.t_star,
-            cfg.min_horizon,
-            cfg.plan_resolution,
-            cfg.spacing,
-            d0=coverage.CoveragePolicy.d0 * u,
-            **tabu,
-        )
+        d0 = coverage.CoveragePolicy.d0 * u
+        return coverage.CoveragePolicy(acquisition, *horizon, d0=d0, **tabu)
     if strategy == "random_probe":
         return policies.RandomProbe()
     if strategy == "active_probe":

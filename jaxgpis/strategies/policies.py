@@ -230,15 +230,21 @@ class GlobalMemory(NamedTuple):
         than ``min_samples`` rows) and the tabu targets still in force (the failed one
         added)."""
         n = int(obs.state.n)
-        tabu = tuple(t for t in self.tabu if obs.travel - t[3] < tabu_travel)
+        tabu = GlobalMemory.recent(self.tabu, obs.travel, tabu_travel)
         failed = self.target is not None and n - self.n < min_samples
         if failed:
             tabu = (*tabu, (*np.asarray(self.target, float), obs.travel))
         return failed, tabu
 
     @staticmethod
+    def recent(entries: tuple, travel: float, horizon: float) -> tuple:
+        """The ``(x, y, z, travel)`` entries made less than ``horizon`` metres before
+        ``travel``."""
+        return tuple(t for t in entries if travel - t[3] < horizon)
+
+    @staticmethod
     def points(tabu: tuple) -> np.ndarray:
-        """``(k, 3)`` positions of tabu targets."""
+        """``(k, 3)`` positions of tabu (or touched) targets."""
         return np.array([t[:3] for t in tabu], np.float64).reshape(-1, 3)
 
 
@@ -322,30 +328,24 @@ class GlobalPolicy:
         mem = GlobalMemory() if pstate is None else pstate
         n = int(obs.state.n)
         failed, tabu = mem.update(obs, self.min_samples, self.tabu_travel)
-        touched = tuple(t for t in mem.touched if obs.travel - t[3] < self.tabu_travel)
+        touched = GlobalMemory.recent(mem.touched, obs.travel, self.tabu_travel)
         greedy = Plan.greedy(self.acquisition, replan_after=self.min_horizon)
+        no_path = GlobalMemory(n, None, tabu, touched=touched)  # after a plan that is not one
         if obs.stalled or failed:
-            return greedy, GlobalMemory(n, None, tabu, touched=touched)
-        if self.touch_missed > 0 and mem.target is not None and mem.end is not None:
-            missed = float(np.linalg.norm(np.asarray(obs.position, float) - mem.end))
-            prior = obs.state.prior
-            shaped = prior is not None and float(getattr(prior, "weight", 1.0)) != 0.0
-            gate = shaped or not self.touch_after_prior
-            if missed > self.touch_missed and obs.skipped >= self.touch_min_skipped and gate:
-                target = np.asarray(mem.target, float)
-                near = GlobalMemory.points(touched) - target
-                if len(near) and float(np.min(np.linalg.norm(near, axis=1))) < self.tabu_radius:
-                    # touched there already, and still no path leads there (the estimate
-                    # bulges beyond the object, where a touch lands beside it): give it up
-                    # for tabu_travel, as a failed path's target
-                    tabu = (*tabu, (*target, obs.travel))
-                    return greedy, GlobalMemory(n, None, tabu, touched=touched)
-                touched = (*touched, (*target, obs.travel))
-                plan = Plan.touch(target, mem.normal)
-                return plan, GlobalMemory(n, None, tabu, touched=touched)
+            return greedy, no_path
+        if self._missed(mem, obs):
+            target = np.asarray(mem.target, float)
+            near = GlobalMemory.points(touched) - target
+            if len(near) and float(np.min(np.linalg.norm(near, axis=1))) < self.tabu_radius:
+                # touched there already, and still no path leads there (the estimate bulges
+                # beyond the object, where a touch lands beside it): give it up for
+                # tabu_travel, as a failed path's target
+                return greedy, no_path._replace(tabu=(*tabu, (*target, obs.travel)))
+            touched = (*touched, (*target, obs.travel))
+            return Plan.touch(target, mem.normal), no_path._replace(touched=touched)
         mesh = self.planning_mesh(obs)
         if mesh.is_empty:
-            return greedy, GlobalMemory(n, None, tabu, touched=touched)
+            return greedy, no_path
         path = self.find_path(obs, mesh, GlobalMemory.points(tabu))
         pts = truncate_path(path.points, self.t_star, self.min_horizon)
         if len(pts) < 2 and path.length < self.spacing:
@@ -354,6 +354,20 @@ class GlobalPolicy:
         end = np.asarray(pts[-1], float)
         memory = GlobalMemory(n, mesh.vertices[k], tabu, end, mesh.normals[k], touched)
         return Plan.path(pts), memory
+
+    def _missed(self, mem: GlobalMemory, obs: Observation) -> bool:
+        """Whether the last path is one to follow with a touch at its target (``touch_missed``,
+        ``touch_min_skipped``, ``touch_after_prior``)."""
+        if self.touch_missed <= 0 or mem.target is None or mem.end is None:
+            return False
+        if obs.skipped < self.touch_min_skipped:
+            return False
+        prior = obs.state.prior
+        shaped = prior is not None and float(getattr(prior, "weight", 1.0)) != 0.0
+        if self.touch_after_prior and not shaped:
+            return False
+        missed = float(np.linalg.norm(np.asarray(obs.position, float) - mem.end))
+        return missed > self.touch_missed
 
 
 @dataclasses.dataclass(frozen=True)
