@@ -320,6 +320,49 @@ def test_a_slide_in_chunks_is_the_slide_in_one_call(kind):
     assert float(slide.travel) == float(one.travel) and int(slide.waypoint) == int(one.waypoint)
 
 
+@pytest.mark.parametrize("motion", ["circling", "approaching"])
+def test_path_slide_skips_a_waypoint_it_circles(monkeypatch, motion):
+    """A waypoint the steps circle -- each step moves the probe, none brings it closer (the
+    banana run that stepped between two points 1 cm apart for 7 of its 8 m) -- is skipped after
+    ``STALE_LIMIT`` steps and counted in ``skipped``; one the steps approach is reached. The
+    sliding step is replaced by a scripted one (the logic under test is the waypoint rule)."""
+    import jaxgpis as gp
+    from jaxgpis.sim import ideal
+
+    plane = shapes.Box(size=(2.0, 2.0, 0.2), position=(0.0, 0.0, -0.1))  # its top is z = 0
+    state = gp.init(gp.GPISParams(), 64, 3)
+    for x in (-0.1, 0.0, 0.1):
+        for y in (-0.1, 0.0, 0.1):
+            state = gp.add(state, jnp.array([x, y, 0.0]), 0.0)
+    state = gp.add(state, jnp.array([0.0, 0.0, 0.2]), 1.0)  # the GP's normal is +z
+    spacing, w = 0.01, jnp.array([0.005, 0.2, 0.0])
+    a, b = jnp.zeros(3), jnp.array([0.01, 0.0, 0.0])  # equally far from w, 1 cm apart
+
+    def scripted(shape, st, p, d, step, retry=True):
+        if motion == "circling":  # A -> B -> A ...: every step moves 1 cm
+            return jnp.where(jnp.linalg.norm(p - a) < 1e-9, b, a)
+        return p + 0.6 * step * (w - p) / jnp.linalg.norm(w - p)  # 6 mm closer per step
+
+    monkeypatch.setattr(ideal, "slide_step", scripted)
+    run = ideal.path_slide.__wrapped__  # traced afresh: the scripted step is used
+    slide, path, count = run(
+        ideal.Slide.start(state, a),
+        w[None],
+        jnp.int32(1),
+        jnp.asarray(10.0),
+        jnp.asarray(spacing),
+        shape=plane,
+        max_steps=64,
+    )
+    assert int(slide.waypoint) == 1  # the path is done either way (the old rule: never)
+    if motion == "circling":
+        assert int(slide.skipped) == 1 and int(count) == ideal.STALE_LIMIT
+        np.testing.assert_allclose(float(slide.travel), ideal.STALE_LIMIT * spacing, rtol=1e-6)
+    else:
+        assert int(slide.skipped) == 0
+        assert float(jnp.linalg.norm(slide.p - w)) < 2 * spacing and int(count) > 25
+
+
 def test_path_slide_counts_the_waypoints_it_skips_as_blocked():
     """``Slide.skipped`` counts waypoints skipped because the step towards them could not move
     the probe (what ``global_touch`` reads as a path it could not follow): a GP that believes

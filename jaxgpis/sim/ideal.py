@@ -38,6 +38,8 @@ from jaxgpis.strategies.policies import greedy_reference, path_reference
 
 __all__ = [
     "BLOCKED_LIMIT",
+    "PROGRESS_MIN",
+    "STALE_LIMIT",
     "GreedyRun",
     "Slide",
     "approach",
@@ -54,6 +56,13 @@ __all__ = [
 
 #: blocked steps in a row after which a sliding segment gives up (its plan is done)
 BLOCKED_LIMIT = 8
+#: steps in a row that bring the probe no closer to a path's next waypoint (by
+#: :data:`PROGRESS_MIN` spacings) after which :func:`path_slide` skips that waypoint: the probe
+#: circles it (measured: a banana run stepped back and forth between two points 1 cm apart for
+#: 7 of its 8 m, a meat can run for 3 m, neither reaching nor skipping the waypoint)
+STALE_LIMIT = 3
+#: the least approach (in spacings) that counts as getting closer to a waypoint
+PROGRESS_MIN = 0.1
 
 
 def project_to_surface(shape: Shape, q: jax.Array, iters: int = 4) -> jax.Array:
@@ -221,8 +230,13 @@ class Slide(NamedTuple):
         travel: travel so far (m).
         blocked: steps in a row that could not move the probe.
         waypoint: index of the next waypoint (path segments).
-        skipped: waypoints skipped because the step towards them could not move the probe
+        skipped: waypoints skipped because the probe could not move towards them: the step
+            did not move it, or :data:`STALE_LIMIT` steps in a row brought it no closer
             (path segments; zero for a carry built without it).
+        best: closest distance (m) to the next waypoint so far (path segments; ``inf`` when
+            none yet, or None for a carry built without it).
+        stale: steps in a row that brought the probe no closer to the next waypoint than
+            ``best`` (path segments).
     """
 
     state: GPISState
@@ -232,13 +246,26 @@ class Slide(NamedTuple):
     blocked: jax.Array
     waypoint: jax.Array
     skipped: Any = 0
+    best: Any = None
+    stale: Any = 0
 
     @classmethod
     def start(cls, state: GPISState, p, prev=None, travel=0.0) -> Slide:
         p = jnp.asarray(p, state.dtype)
         prev = jnp.zeros(3, state.dtype) if prev is None else jnp.asarray(prev, state.dtype)
         zero = jnp.zeros((), jnp.int32)
-        return cls(state, p, prev, jnp.asarray(travel, state.dtype), zero, zero, zero)
+        far = jnp.asarray(jnp.inf, state.dtype)
+        return cls(state, p, prev, jnp.asarray(travel, state.dtype), zero, zero, zero, far, zero)
+
+    def normalised(self) -> Slide:
+        """The same carry with every optional field an array (one pytree structure for the
+        jitted segments, whichever way the carry was built)."""
+        best = jnp.inf if self.best is None else self.best
+        return self._replace(
+            skipped=jnp.asarray(self.skipped, jnp.int32),
+            best=jnp.asarray(best, self.state.dtype),
+            stale=jnp.asarray(self.stale, jnp.int32),
+        )
 
 
 class _Loop(NamedTuple):
@@ -321,7 +348,7 @@ def greedy_slide(
         return _advance(c, shape, p_new, d, spacing, normals, magnitude, free=free)
 
     dtype = slide.state.dtype
-    slide = slide._replace(skipped=jnp.asarray(slide.skipped, jnp.int32))
+    slide = slide.normalised()
     c = _Loop(slide, jnp.zeros((max_steps + 1, 3), dtype), jnp.int32(0), jnp.int32(0))
     c = jax.lax.while_loop(cond, body, c)
     return c.slide, c.path, c.count
@@ -345,8 +372,11 @@ def path_slide(
 ) -> tuple[Slide, jax.Array, jax.Array]:
     """Slide towards successive waypoints (projected into the GP tangent plane) until all
     ``n_waypoints`` are reached, ``travel >= until`` or ``max_steps`` iterations (``limit``:
-    as in :func:`greedy_slide`). A waypoint the probe cannot get closer to (blocked by the
-    true surface) is skipped.
+    as in :func:`greedy_slide`). A waypoint the probe cannot get closer to is skipped (and
+    counted in ``slide.skipped``): when a step towards it does not move the probe (blocked by
+    the true surface), or when :data:`STALE_LIMIT` steps in a row bring it no closer than it
+    has been (by :data:`PROGRESS_MIN` spacings) -- where the estimate's tangent plane is far
+    off the object's, the steps can circle the waypoint for ever, each moving the probe.
 
     Returns:
         ``(slide, path, count)`` as :func:`greedy_slide`; ``slide.waypoint`` is the next one.
@@ -363,17 +393,31 @@ def path_slide(
         reached = dist < spacing
         p_new = jnp.where(reached, sl.p, slide_step(shape, sl.state, sl.p, d, spacing, retry=retry))
         moved = jnp.linalg.norm(p_new - sl.p) >= 0.5 * spacing
-        nxt = sl.waypoint + (reached | ~moved).astype(sl.waypoint.dtype)
+        # progress: closer to the waypoint than the probe has been since it became the next one
+        # (Euclidean: the tangential ``dist`` is measured in a tangent plane that moves)
+        here, dist_new = jnp.linalg.norm(w - sl.p), jnp.linalg.norm(w - p_new)
+        closer = dist_new < jnp.minimum(sl.best, here) - PROGRESS_MIN * spacing
+        stale = jnp.where(reached | ~moved | closer, 0, sl.stale + 1)
+        circling = stale >= STALE_LIMIT
+        passed = reached | ~moved | circling
+        nxt = sl.waypoint + passed.astype(sl.waypoint.dtype)
         out = _advance(c, shape, p_new, d, spacing, normals, magnitude, waypoint=nxt, free=free)
         # reaching a waypoint is not a blocked step
         blocked = jnp.where(reached, sl.blocked, out.slide.blocked)
-        skipped = out.slide.skipped + (~reached & ~moved).astype(jnp.int32)
+        skipped = out.slide.skipped + (~reached & (~moved | circling)).astype(jnp.int32)
+        best = jnp.where(passed, jnp.inf, jnp.minimum(jnp.minimum(sl.best, here), dist_new))
         return out._replace(
-            slide=out.slide._replace(blocked=blocked, prev=sl.prev, skipped=skipped)
+            slide=out.slide._replace(
+                blocked=blocked,
+                prev=sl.prev,
+                skipped=skipped,
+                best=best.astype(sl.best.dtype),
+                stale=jnp.where(passed, 0, stale).astype(jnp.int32),
+            )
         )
 
     dtype = slide.state.dtype
-    slide = slide._replace(skipped=jnp.asarray(slide.skipped, jnp.int32))
+    slide = slide.normalised()
     c = _Loop(slide, jnp.zeros((max_steps + 1, 3), dtype), jnp.int32(0), jnp.int32(0))
     c = jax.lax.while_loop(cond, body, c)
     return c.slide, c.path, c.count
