@@ -2,6 +2,8 @@
 sensor adds along every contact normal (and the sensed normal's gradient rows), and the models'
 posteriors against dense numpy references."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -273,3 +275,62 @@ def test_sensed_model_records_normals_and_the_shaft_and_matches_a_dense_referenc
     ref = 1.0 + matern52_joint(Q, CQ, X, C) @ np.linalg.solve(G, y - m)
     got = np.asarray(jax.vmap(gpis.mean, (None, 0))(after, jnp.asarray(Q)))
     np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-9)
+
+
+def imq(A, B, l=0.2):
+    """The paper's IMQ kernel (eq. 7), written out."""
+    return 1.0 / np.sqrt(((A[:, None] - B[None]) ** 2).sum(-1) + l**2)
+
+
+def test_free_inside_estimate_is_the_fraction_of_free_points_the_dense_mean_puts_inside():
+    """``Run.free_inside_estimate``: the fraction of free-space points at which the current
+    posterior mean is below 0, against a dense numpy posterior of the paper's GP."""
+    cfg = K.ExploreConfig(model="prior")
+    run = K.Run(SPHERE, "global", gpis.GPISParams(), cfg, 0.5, 0, False)
+    rng = np.random.default_rng(1)
+    u = rng.normal(size=(60, 3))
+    X = 0.15 * u / np.linalg.norm(u, axis=1)[:, None]  # contacts on the sphere
+    run.state = gpis.fit(gpis.GPISParams(), X, np.zeros(len(X)), run.capacity)
+    F = rng.uniform(-0.3, 0.3, (500, 3))  # inside and outside the sphere
+    mu = dense_mean(X, np.zeros(len(X)), 1.0, F, 1.0, l=0.2, noise=0.3, kernel=imq)
+    assert 0.05 < np.mean(mu < 0) < 0.95  # both kinds, and no point on the fence
+    assert np.min(np.abs(mu)) > 1e-6
+    assert run.free_inside_estimate(F) == pytest.approx(np.mean(mu < 0), abs=1e-12)
+    assert run.free_inside_estimate(np.zeros((0, 3))) == 0.0
+
+
+@pytest.mark.parametrize("inside", [0.5, 0.01])
+def test_prior_model_switches_at_a_refused_fit_only_when_its_start_gp_contradicts_the_free_space(
+    monkeypatch, inside
+):
+    """``ModelSpec.switch_when_contradicted``: a model leaves its start GP at a refused first
+    fit when more than that fraction of the free space the sensor has seen lies inside the
+    start GP's own estimate (the bowl: the paper IMQ's tails fill the workspace); otherwise it
+    waits for an accepted fit. Off (1) in every named model (measured, not adopted)."""
+    assert all(K.model_spec(m).switch_when_contradicted == 1.0 for m in K.MODELS)
+    spec = dataclasses.replace(K.model_spec("prior"), switch_when_contradicted=0.05)
+    monkeypatch.setattr(K.ExploreConfig, "spec", property(lambda self: spec))
+    cfg = K.ExploreConfig(model="prior")
+    run = K.Run(SPHERE, "global", spec.start_params, cfg, 0.5, 0, False)
+    rng = np.random.default_rng(2)
+    u = rng.normal(size=(cfg.prior_min_contacts + 10, 3))
+    X = 0.15 * u / np.linalg.norm(u, axis=1)[:, None]
+    run.state = gpis.fit(spec.start_params, X, np.zeros(len(X)), run.capacity)
+    run.path = [*X, np.array([0.0, 0.0, 0.4])]
+    run.contact = [True] * len(X) + [False]
+    monkeypatch.setattr(K.ModelSpec, "accepts", lambda self, prior, free: False)  # refused
+    seen = []
+
+    def fraction(self, free):
+        seen.append(len(free))
+        return inside
+
+    monkeypatch.setattr(K.Run, "free_inside_estimate", fraction)
+    run.refit_prior(0.0)
+    assert seen and seen[0] >= 1  # it was asked, with the seen free space
+    if inside > spec.switch_when_contradicted:
+        assert run.switched and run.state.params.kernel == "matern52"
+        assert run.state.prior is None  # the refused shape is not used: the constant mean
+        np.testing.assert_array_equal(np.asarray(run.state.X[: len(X)]), X)
+    else:
+        assert not run.switched and run.state.params.kernel == "imq"

@@ -98,6 +98,15 @@ class ModelSpec:
             for an accepted fit.
         keep_prior_on_reject: a rejected re-fit keeps the last accepted prior (instead of
             putting back the constant prior mean).
+        switch_when_contradicted: switch at a rejected first fit (as ``switch_without_prior``)
+            when more than this fraction of the free space the sensor has seen lies inside the
+            start model's own estimate (posterior mean below 0): the start GP then contradicts
+            its own evidence (the paper's IMQ on a bowl, whose heavy tails put the zero level
+            set around the whole workspace once it holds some hundred contacts); ``1``: never
+            (every model; measured for ``"prior"`` at 0.05, 8 m: the bowl 46.5 -> 24.2 %, but
+            the torus's IMQ contradicts its free space as much (31 % on seed 4, which went
+            2.3 -> 15.2 %), so it is not the default;
+            ``benchmarks/results/shapes_8m_contradicted_switch.jsonl``).
         normals, normal_magnitude: the normal observations the model records at every contact
             (``ExploreConfig.normals``, ``normal_magnitude``) when the config leaves them at
             their defaults; None: the config's.
@@ -116,6 +125,7 @@ class ModelSpec:
     prior_max_free_inside: float = 1.0
     switch_without_prior: bool = False
     keep_prior_on_reject: bool = False
+    switch_when_contradicted: float = 1.0
     normals: str | None = None
     normal_magnitude: float | None = None
     length_unit: float = 1.0
@@ -210,7 +220,11 @@ def model_spec(model: str) -> ModelSpec:
         return ModelSpec(paper, paper)
     if model == "prior":
         return ModelSpec(
-            residual, paper, prior=True, prior_max_free_inside=0.02, keep_prior_on_reject=True
+            residual,
+            paper,
+            prior=True,
+            prior_max_free_inside=0.02,
+            keep_prior_on_reject=True,
         )
     if model == "free":
         return ModelSpec(residual, residual, free_offsets=FREE_OFFSETS, distance_labels=True)

@@ -340,7 +340,16 @@ class Run:
                 flush=True,
             )
         switch = spec.start_params != spec.params and not self.switched
-        if switch and (accepted or spec.switch_without_prior):
+        contradicted = (
+            switch
+            and not accepted
+            and spec.switch_when_contradicted < 1.0
+            and self.free_inside_estimate(seen_free if len(seen_free) else F)
+            > spec.switch_when_contradicted
+        )
+        if contradicted and self.progress:
+            print(f"  [{self.strategy:>13}] the start model contradicts its free space", flush=True)
+        if switch and (accepted or spec.switch_without_prior or contradicted):
             # the first fit: switch from the start GP to the model's GP (one refactorisation
             # of the n rows so far; every later fit is one forward solve)
             X, y = gpis.valid_data(self.state)
@@ -366,6 +375,16 @@ class Run:
         state = _set_prior_jit(self.state, prior)
         if int(state.status) == gpis.Status.OK:
             self.state = state
+
+    def free_inside_estimate(self, free: np.ndarray) -> float:
+        """Fraction of the ``(k, 3)`` free-space points ``free`` inside the current estimate
+        (posterior mean below 0)."""
+        F = np.asarray(free, np.float64).reshape(-1, 3)
+        if len(F) == 0:
+            return 0.0
+        pad, _ = pad_rows(F, 1024)  # few compiled sizes
+        mu = np.asarray(_mean_batch_jit(self.state, jnp.asarray(pad, self.state.dtype)))
+        return float(np.mean(mu[: len(F)] < 0.0))
 
     def free_rows(self) -> np.ndarray:
         """``(k, 3)`` inputs of the model's free-space value rows (target > 0)."""
@@ -561,6 +580,7 @@ def fit_prior_padded(X, mask, F, free_mask, slope=10.0, scale=0.02) -> priors.Pr
 
 prior_fit = jax.jit(fit_prior_padded)
 _set_prior_jit = jax.jit(lambda state, prior: gpis.set_prior(state, prior))
+_mean_batch_jit = jax.jit(jax.vmap(gpis.mean, in_axes=(None, 0)))
 _HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
 _approach_jit = jax.jit(
     lambda o, d, r, sp, fm, *, shape, n_max: ideal.approach(shape, o, d, r, sp, fm, n_max),
