@@ -220,11 +220,7 @@ def model_spec(model: str) -> ModelSpec:
         return ModelSpec(paper, paper)
     if model == "prior":
         return ModelSpec(
-            residual,
-            paper,
-            prior=True,
-            prior_max_free_inside=0.02,
-            keep_prior_on_reject=True,
+            residual, paper, prior=True, prior_max_free_inside=0.02, keep_prior_on_reject=True
         )
     if model == "free":
         return ModelSpec(residual, residual, free_offsets=FREE_OFFSETS, distance_labels=True)

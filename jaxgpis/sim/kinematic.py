@@ -580,7 +580,15 @@ def fit_prior_padded(X, mask, F, free_mask, slope=10.0, scale=0.02) -> priors.Pr
 
 prior_fit = jax.jit(fit_prior_padded)
 _set_prior_jit = jax.jit(lambda state, prior: gpis.set_prior(state, prior))
-_mean_batch_jit = jax.jit(jax.vmap(gpis.mean, in_axes=(None, 0)))
+
+
+@jax.jit
+def _mean_batch_jit(state, Q):
+    """Posterior means at ``(m, 3)`` points ``Q``: one weight solve, then one dot per point."""
+    b = gpis.weights(state)
+    return jax.vmap(lambda x: gpis.mean_with_weights(state, b, x))(Q)
+
+
 _HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
 _approach_jit = jax.jit(
     lambda o, d, r, sp, fm, *, shape, n_max: ideal.approach(shape, o, d, r, sp, fm, n_max),
