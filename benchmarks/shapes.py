@@ -49,18 +49,9 @@ from jaxgpis.sim import kinematic  # noqa: E402
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 TRAVELS = (0.5, 1.0, 2.0, 4.0, 8.0)
-STRATEGIES = (
-    "greedy",
-    "global",
-    "global_touch",
-    "greedy_global",
-    "coverage",
-    "level_set",
-    "random_probe",
-    "active_probe",
-)
-SLIDING = ("greedy", "global", "global_touch", "greedy_global", "coverage", "level_set")
 PROBING = ("random_probe", "active_probe")
+SLIDING = tuple(s for s in kinematic.STRATEGIES if s not in PROBING)
+STRATEGIES = SLIDING + PROBING  # every strategy of the library, the sliding ones first
 
 
 def make_object(name: str, scale: float = 1.0) -> shapes.Shape:

@@ -382,9 +382,7 @@ class Run:
         F = np.asarray(free, np.float64).reshape(-1, 3)
         if len(F) == 0:
             return 0.0
-        pad, _ = pad_rows(F, 1024)  # few compiled sizes
-        mu = np.asarray(_mean_batch_jit(self.state, jnp.asarray(pad, self.state.dtype)))
-        return float(np.mean(mu[: len(F)] < 0.0))
+        return float(np.mean(surface.evaluate_mean(self.state, F) < 0.0))
 
     def free_rows(self) -> np.ndarray:
         """``(k, 3)`` inputs of the model's free-space value rows (target > 0)."""
@@ -580,15 +578,6 @@ def fit_prior_padded(X, mask, F, free_mask, slope=10.0, scale=0.02) -> priors.Pr
 
 prior_fit = jax.jit(fit_prior_padded)
 _set_prior_jit = jax.jit(lambda state, prior: gpis.set_prior(state, prior))
-
-
-@jax.jit
-def _mean_batch_jit(state, Q):
-    """Posterior means at ``(m, 3)`` points ``Q``: one weight solve, then one dot per point."""
-    b = gpis.weights(state)
-    return jax.vmap(lambda x: gpis.mean_with_weights(state, b, x))(Q)
-
-
 _HIST_KEYS = ("travel", "n_points", "uncertainty", "hausdorff", "chamfer", "normal_error")
 _approach_jit = jax.jit(
     lambda o, d, r, sp, fm, *, shape, n_max: ideal.approach(shape, o, d, r, sp, fm, n_max),
