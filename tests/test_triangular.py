@@ -242,6 +242,103 @@ def test_point_jets_and_greedy_match_autodiff(dtype, tol):
 
 
 # ----------------------------------------------------------------------------------------------
+# appending columns (the new rows of L an update writes)
+
+
+def _columns_reference(Lt, block, start, ok):
+    out = np.array(Lt, copy=True)
+    if ok:
+        out[:, start : start + block.shape[1]] = block
+    return out
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_set_columns_matches_a_dense_write(dtype, method):
+    """Columns [start, start + k) written where ok (bit for bit: a copy), untouched where not;
+    under jit, vmap over states (each its own factor), nested vmap and a shared factor."""
+    cap, rng = 10, np.random.default_rng(21)
+    f = jax.jit(lambda L, b, s, o: tri.set_columns(L, b, s, o, method=method))
+    for n, k in ((0, 1), (4, 1), (6, 3), (9, 1), (7, 3)):
+        Lt, _ = factor(n, cap, dtype, seed=n)
+        block = np.zeros((cap, k), dtype)
+        block[: n + k] = rng.normal(size=(n + k, k))
+        for j in range(k):  # zero below the diagonal, as an update's block is
+            block[n + j + 1 :, j] = 0
+        for ok in (True, False):
+            got = np.asarray(f(jnp.asarray(Lt), jnp.asarray(block), n, ok))
+            np.testing.assert_array_equal(got, _columns_reference(Lt, block, n, ok))
+    Lts = np.stack([factor(n, cap, dtype, seed=n)[0] for n in (3, 5, 8)])
+    blocks = np.zeros((3, cap, 1), dtype)
+    for s, n in enumerate((3, 5, 8)):
+        blocks[s, : n + 1, 0] = rng.normal(size=n + 1)
+    starts, oks = jnp.asarray([3, 5, 8], jnp.int32), jnp.asarray([True, False, True])
+    got = np.asarray(jax.jit(jax.vmap(f))(Lts, blocks, starts, oks))
+    for s in range(3):
+        ref = _columns_reference(Lts[s], blocks[s], int(starts[s]), bool(oks[s]))
+        np.testing.assert_array_equal(got[s], ref)
+    nested = jax.jit(jax.vmap(jax.vmap(f)))(
+        Lts[None].repeat(2, 0),
+        blocks[None].repeat(2, 0),
+        starts[None].repeat(2, 0),
+        oks[None].repeat(2, 0),
+    )
+    np.testing.assert_array_equal(np.asarray(nested)[1], got)
+    blocks[:, 6:] = 0  # zero below the diagonal of column 5
+    shared = np.asarray(jax.jit(jax.vmap(f, in_axes=(None, 0, None, 0)))(Lts[1], blocks, 5, oks))
+    for s in range(3):
+        ref = _columns_reference(Lts[1], blocks[s], 5, bool(oks[s]))
+        np.testing.assert_array_equal(shared[s], ref)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_set_columns_derivatives(method):
+    """Forward and reverse mode in Lt and block against the dense write's (a selection)."""
+    cap, n = 8, 4
+    Lt, _ = factor(n, cap, np.float64)
+    block = np.zeros((cap, 2))
+    block[: n + 2] = np.random.default_rng(4).normal(size=(n + 2, 2))
+    block[n + 1, 0] = 0
+    W = np.random.default_rng(5).normal(size=(cap, cap))
+
+    def loss(L, b, ok):
+        return jnp.sum(jnp.asarray(W) * tri.set_columns(L, b, n, ok, method=method) ** 2)
+
+    for ok in (True, False):
+        gL, gb = jax.grad(loss, argnums=(0, 1))(jnp.asarray(Lt), jnp.asarray(block), ok)
+        out = _columns_reference(Lt, block, n, ok)
+        mask = np.zeros((cap, cap), bool)
+        if ok:
+            mask[:, n : n + 2] = True
+        np.testing.assert_allclose(np.asarray(gL), np.where(mask, 0, 2 * W * out), atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(gb), (2 * W * out)[:, n : n + 2] if ok else 0 * block, atol=1e-12
+        )
+
+
+def test_set_columns_refuses_bad_shapes():
+    with pytest.raises(ValueError, match="block"):
+        tri.set_columns(jnp.eye(4), jnp.zeros((3, 1)), 0, True)
+    with pytest.raises(ValueError, match="scalars"):
+        tri.set_columns(jnp.eye(4), jnp.zeros((4, 1)), jnp.zeros(2, jnp.int32), True)
+
+
+def test_native_add_touches_no_row_below_the_new_one():
+    """The native write leaves rows > n of the buffer as they were: garbage (NaN) planted below
+    the new row of L stays there, while the XLA write would overwrite it with the block's zeros
+    (so the native add reads and writes only the n + 1 entries above the diagonal)."""
+    if not NATIVE:
+        pytest.skip("no native kernels")
+    cap, n = 12, 5
+    Lt, _ = factor(n, cap, np.float64)
+    Lt[n + 2 :, n] = np.nan
+    block = np.zeros((cap, 1))
+    block[: n + 1, 0] = 1.0
+    got = np.asarray(jax.jit(tri.set_columns)(jnp.asarray(Lt), jnp.asarray(block), n, True))
+    assert np.isnan(got[n + 2 :, n]).all()
+    np.testing.assert_array_equal(got[: n + 1, n], 1.0)
+
+
 # the compiled updates: no copy of the (cap, cap) factor, which is updated in place
 
 _INSTR = re.compile(r"=\s*(?P<type>\w+)\[(?P<dims>[\d,]*)\]\{[^}]*\}\s+(?P<op>[\w-]+)\(")

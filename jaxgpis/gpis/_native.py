@@ -34,11 +34,12 @@ import jaxlib
 __all__ = ["TARGETS", "available", "build_error", "load"]
 
 SOURCE = Path(__file__).with_name("_triangular.c")
-ABI_VERSION = 1
+ABI_VERSION = 2
 TARGETS = {
     "solve_lower": "jaxgpis_solve_lower",
     "solve_upper": "jaxgpis_solve_upper",
     "chol_delete": "jaxgpis_chol_delete",
+    "set_columns": "jaxgpis_set_columns",
 }
 _FLAGS = ["-O2", "-std=c11", "-ffp-contract=fast", "-shared", "-fPIC", "-Wno-psabi"]
 

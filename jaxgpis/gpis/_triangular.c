@@ -55,7 +55,7 @@ void jaxgpis_tri_set_blas(void* dtrsm, void* strsm) {
   g_strsm = (strsm_t*)strsm;
 }
 
-int jaxgpis_tri_abi_version(void) { return 1; }
+int jaxgpis_tri_abi_version(void) { return 2; }
 
 /* ------------------------------------------------------------------------------------------ */
 /* kernels: L column-major (leading dimension ld); right-hand sides as contiguous columns       */
@@ -392,5 +392,48 @@ XLA_FFI_Error* jaxgpis_chol_delete(XLA_FFI_CallFrame* f) {
                (float*)scratch);
   }
   free(scratch);
+  return NULL;
+}
+
+/* args: Lt, block, start (int32), ok (int32); ret Lt (aliased). Unbatched: Lt (cap, cap), block
+   (cap, k) row-major, start and ok scalars; batched: Lt (B, cap, cap), block (B, cap, k), start
+   and ok (B,). Where ok != 0, columns [start, start + k) of Lt get rows [0, start + k) of block
+   (the new rows of L: in the row-major upper factor a strided column, so only the n + k entries
+   above the diagonal are touched, not the cap of a full column); the rows below are those of
+   an upper-triangular factor, zero, and stay so. Where ok == 0 or the columns do not fit, Lt is
+   unchanged. */
+XLA_FFI_Error* jaxgpis_set_columns(XLA_FFI_CallFrame* f) {
+  if (ffi_preamble(f)) return NULL;
+  if (f->args.size != 4 || f->rets.size != 1) return ffi_error(f, "jaxgpis set_columns: arity");
+  XLA_FFI_Buffer *Lt = arg(f, 0), *bl = arg(f, 1), *sv = arg(f, 2), *okv = arg(f, 3);
+  XLA_FFI_Buffer* Lo = ret(f, 0);
+  const int64_t r = sv->rank;
+  const int ok = r <= 1 && same_dims(sv, okv) && Lt->rank == r + 2 && bl->rank == r + 2 &&
+                 Lt->dims[r] == Lt->dims[r + 1] && bl->dims[r] == Lt->dims[r] &&
+                 (r == 0 || (Lt->dims[0] == sv->dims[0] && bl->dims[0] == sv->dims[0])) &&
+                 sv->dtype == XLA_FFI_DataType_S32 && okv->dtype == XLA_FFI_DataType_S32 &&
+                 bl->dtype == Lt->dtype && same_dims(Lt, Lo);
+  if (!ok) return ffi_error(f, "jaxgpis set_columns: bad operand shapes");
+  const int64_t B = r == 1 ? sv->dims[0] : 1, cap = Lt->dims[r], k = bl->dims[r + 1];
+  const int f64 = Lt->dtype == XLA_FFI_DataType_F64;
+  if (!f64 && Lt->dtype != XLA_FFI_DataType_F32)
+    return ffi_error(f, "jaxgpis set_columns: float32 or float64 only");
+  const size_t es = f64 ? sizeof(double) : sizeof(float);
+  if (Lo->data != Lt->data) memcpy(Lo->data, Lt->data, (size_t)(B * cap * cap) * es);
+  const int32_t* ss = (const int32_t*)sv->data;
+  const int32_t* oks = (const int32_t*)okv->data;
+  for (int64_t t = 0; t < B; t++) {
+    const int64_t s = ss[t];
+    if (!oks[t] || s < 0 || k == 0 || s + k > cap) continue;
+    for (int64_t i = 0; i < s + k; i++) {
+      if (f64) {
+        const double* src = (const double*)bl->data + (t * cap + i) * k;
+        memcpy((double*)Lo->data + (t * cap + i) * cap + s, src, (size_t)k * es);
+      } else {
+        const float* src = (const float*)bl->data + (t * cap + i) * k;
+        memcpy((float*)Lo->data + (t * cap + i) * cap + s, src, (size_t)k * es);
+      }
+    }
+  }
   return NULL;
 }

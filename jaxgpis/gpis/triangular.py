@@ -11,7 +11,10 @@ a fraction of ``strsv``'s speed. Here:
   result are those of ``b``, as a solve with the identity padding gives;
 * :func:`cholesky_delete` removes observation ``i`` from the factor and from ``w = L^{-1} r`` in
   place (later rows and columns move up/left, a rank-one update with rotations), touching
-  ``O(n^2)`` entries and no copy of the buffer.
+  ``O(n^2)`` entries and no copy of the buffer;
+* :func:`set_columns` writes the new rows of ``L`` an update appends (columns of the row-major
+  ``L^T``: strided) where the update is accepted, touching the ``n + k`` entries of each column
+  above the diagonal instead of reading and writing all ``cap`` of it.
 
 Backends (:func:`backend`): on CPU, native kernels called through the XLA FFI (C, compiled on
 first use; see :mod:`jaxgpis.gpis._native`). They run one pass over the factor for up to 8
@@ -42,7 +45,7 @@ from jax.scipy.linalg import solve_triangular
 
 from jaxgpis.gpis import _native
 
-__all__ = ["backend", "cholesky_delete", "solve_lower", "solve_upper"]
+__all__ = ["backend", "cholesky_delete", "set_columns", "solve_lower", "solve_upper"]
 
 _FLOATS = (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64))
 
@@ -144,6 +147,31 @@ def _ffi_delete_rule(axis_size, in_batched, Lt, w, i, n):
     if single:
         Lt, w = Lt[:, 0], w[:, 0]
     return (Lt, w), (True, True)
+
+
+@custom_vmap
+def _ffi_set_columns(Lt, block, start, ok):
+    # unbatched: Lt (cap, cap), block (cap, k), start and ok (); batched: a leading (B,) on all
+    call = jax.ffi.ffi_call(
+        _native.TARGETS["set_columns"],
+        jax.ShapeDtypeStruct(Lt.shape, Lt.dtype),
+        input_output_aliases={0: 0},
+    )
+    return call(Lt, block, start, ok)
+
+
+@_ffi_set_columns.def_vmap
+def _ffi_set_columns_rule(axis_size, in_batched, Lt, block, start, ok):
+    A = axis_size
+    args = []
+    for x, batched in zip((Lt, block, start, ok), in_batched, strict=True):
+        # a factor shared by the batch is copied: every element gets its own result
+        args.append(x if batched else jnp.broadcast_to(x, (A, *x.shape)))
+    # a vmap of a vmap: flatten the leading batch axes into one
+    lead = args[2].shape
+    flat = [x.reshape(-1, *x.shape[len(lead) :]) for x in args]
+    out = _ffi_set_columns(*flat)
+    return out.reshape(*lead, *out.shape[1:]), True
 
 
 # ----------------------------------------------------------------------------------------------
@@ -308,3 +336,73 @@ def _delete_xla(Lt, w, n, i):
     Lt = Lt.at[last].set(jnp.where(ok, (col == last).astype(dtype), Lt[last]))
     w = w.at[last].set(jnp.where(ok, 0.0, w[last]))
     return Lt, w
+
+
+# ----------------------------------------------------------------------------------------------
+# appending columns
+
+
+def _set_columns_xla(Lt, block, start, ok):
+    """The same write in XLA: the whole ``(cap, k)`` column block read and written."""
+    k = block.shape[-1]
+    zero = jnp.zeros((), jnp.int32)
+    old = lax.dynamic_slice(Lt, (zero, start), (Lt.shape[0], k))
+    return lax.dynamic_update_slice(Lt, jnp.where(ok, block, old), (zero, start))
+
+
+@jax.custom_jvp
+def _set_columns(Lt, block, start, ok):
+    return lax.platform_dependent(
+        Lt,
+        block,
+        start,
+        ok,
+        cpu=lambda L, b, s, o: _ffi_set_columns(L, b, s, o.astype(jnp.int32)),
+        default=_set_columns_xla,
+    )
+
+
+@_set_columns.defjvp
+def _set_columns_jvp(primals, tangents):
+    Lt, block, start, ok = primals
+    dLt, dblock, _, _ = tangents
+    # linear in (Lt, block): the tangent is the same write of the tangents (in XLA, only
+    # evaluated where a derivative is asked for)
+    return _set_columns(Lt, block, start, ok), _set_columns_xla(dLt, dblock, start, ok)
+
+
+def set_columns(Lt: jax.Array, block: jax.Array, start, ok, method: str | None = None) -> jax.Array:
+    """Columns ``[start, start + k)`` of the upper factor ``Lt`` set to ``block`` where ``ok``.
+
+    The columns of the row-major ``L^T`` are the rows of ``L`` an update appends. ``block``
+    rows ``>= start + k`` must be zero, as those of ``Lt`` are (below the diagonal of an upper
+    factor): the native kernel writes only rows ``< start + k``, in place (no read of the old
+    column, no copy of the buffer under a donated ``jit``); XLA's version reads and writes the
+    whole ``(cap, k)`` block. Differentiable in ``Lt`` and ``block``.
+
+    Args:
+        Lt: ``(cap, cap)`` upper factor.
+        block: ``(cap, k)``, same dtype, zero in rows ``>= start + k``.
+        start: int scalar, ``0 <= start <= cap - k``.
+        ok: bool scalar; where False, ``Lt`` is returned unchanged.
+        method: as in :func:`solve_lower`.
+
+    Returns:
+        The new ``(cap, cap)`` factor.
+    """
+    Lt, block = jnp.asarray(Lt), jnp.asarray(block)
+    start = jnp.asarray(start, jnp.int32)
+    ok = jnp.asarray(ok, bool)
+    if Lt.ndim != 2 or Lt.shape[0] != Lt.shape[1] or block.ndim != 2:
+        raise ValueError(
+            f"set_columns: Lt (cap, cap) and block (cap, k), got {Lt.shape}, {block.shape}"
+        )
+    if block.shape[0] != Lt.shape[0] or block.shape[1] > Lt.shape[0]:
+        raise ValueError(
+            f"set_columns: block must be (cap, k <= cap), got {block.shape} for {Lt.shape}"
+        )
+    if start.ndim != 0 or ok.ndim != 0:
+        raise ValueError("set_columns: start and ok must be scalars")
+    if not _use_native(method, Lt, block):
+        return _set_columns_xla(Lt, block, start, ok)
+    return _set_columns(Lt, block, start, ok)

@@ -26,7 +26,7 @@ from jaxgpis.gpis.factor import (
     value_coef,
 )
 from jaxgpis.gpis.predict import kappa, prior_at
-from jaxgpis.gpis.triangular import cholesky_delete
+from jaxgpis.gpis.triangular import cholesky_delete, set_columns
 from jaxgpis.gpis.types import GPISError, GPISState, Status
 from jaxgpis.gpis.validate import (
     NO_COEF_MESSAGE,
@@ -113,12 +113,14 @@ def add_row(state: GPISState, x, y, l) -> GPISState:  # noqa: E741
     ok, status = all_passed(checks), first_failure(*checks)
     idx = jnp.minimum(n, cap - 1)
     d = jnp.sqrt(jnp.where(ok, d2, 1.0))
-    col = jnp.where(ok, l.at[idx].set(d), state.Lt[:, idx])
+    # the new row of L is column idx of the row-major Lt: written where ok, only its n + 1
+    # entries above the diagonal (the native kernel; no read of the old column)
+    Lt = set_columns(state.Lt, l.at[idx].set(d)[:, None], idx, ok)
     w_new = (y - m_x - jnp.dot(l, state.w)) / d
     new = state._replace(
         X=state.X.at[idx].set(jnp.where(ok, x, state.X[idx])),
         y=state.y.at[idx].set(jnp.where(ok, y, state.y[idx])),
-        Lt=state.Lt.at[:, idx].set(col),
+        Lt=Lt,
         w=state.w.at[idx].set(jnp.where(ok, w_new, state.w[idx])),
         n=n + ok.astype(jnp.int32),
     )
@@ -210,14 +212,13 @@ def append_block(state: GPISState, X, y, coef=None) -> GPISState:
     L22s = jnp.where(ok, L22, jnp.eye(k, dtype=dtype))
     w2 = solve_triangular(L22s, y - m_rows - L21.T @ state.w, lower=True)
     block = L21 + lax.dynamic_update_slice(jnp.zeros((cap, k), dtype), L22s.T, (start, zero))
-    old_block = lax.dynamic_slice(state.Lt, (zero, start), (cap, k))
     old_X = lax.dynamic_slice(state.X, (start, zero), (k, state.dim))
     old_y = lax.dynamic_slice(state.y, (start,), (k,))
     old_w = lax.dynamic_slice(state.w, (start,), (k,))
     new = state._replace(
         X=lax.dynamic_update_slice(state.X, jnp.where(ok, X, old_X), (start, zero)),
         y=lax.dynamic_update_slice(state.y, jnp.where(ok, y, old_y), (start,)),
-        Lt=lax.dynamic_update_slice(state.Lt, jnp.where(ok, block, old_block), (zero, start)),
+        Lt=set_columns(state.Lt, block, start, ok),
         w=lax.dynamic_update_slice(state.w, jnp.where(ok, w2, old_w), (start,)),
         n=n + jnp.where(ok, k, 0).astype(jnp.int32),
     )
