@@ -3,11 +3,13 @@
 For n = 512, 2048, 5000 at capacity 2n, float64 and float32, on a GPIS fitted to n points of a
 sphere, it times (each a median over ``repeats`` >= 20 calls, compile time apart):
 
-* ``add``: a chain of donated jitted adds from n (``jax.jit(gp.add, donate_argnums=0)``);
-* the SciPy floor: ``scipy.linalg.solve_triangular`` on the Fortran-ordered n x n factor with
-  one right-hand side (the issue's floor), and BLAS ``?trsv`` itself (information);
-* ``remove``: chains of donated jitted removes of the oldest (index 0, the whole trailing block
-  is updated) and of the newest observation, from n;
+* ``add`` (``jax.jit(gp.add, donate_argnums=0)``), the SciPy floor
+  (``scipy.linalg.solve_triangular`` on the Fortran-ordered n x n factor with one right-hand
+  side, the issue's floor), BLAS ``?trsv`` itself (information) and ``remove`` of the oldest
+  observation (index 0: the whole trailing block is updated), interleaved: one of each per
+  round, the add taking n to n + 1 and the remove back, so the ratios compare calls made within
+  milliseconds of each other (this machine's speed drifts between sections by up to 2x);
+* ``remove`` of the newest observation, a chain of donated calls from n + R + 2;
 * the GP update plus the greedy direction (eq. 28) at the new contact, one donated jitted step:
   fused (:func:`jaxgpis.strategies.add_and_greedy`: the add and the jets at the new point from
   one solve -- the target's number) and apart (``add`` then
@@ -15,7 +17,10 @@ sphere, it times (each a median over ``repeats`` >= 20 calls, compile time apart
   direction alone, and through the generic autodiff path (three solves), for comparison;
 * ``add`` at n = 512 in a buffer of 8192: the cost follows n, not the capacity;
 * the dispatch floor: a donated jitted call on the same state that does no work (what any
-  jitted update called from Python costs at least).
+  jitted update called from Python costs at least);
+* ``add`` inside a jitted loop: ``SCAN_K`` adds in one donated ``lax.scan``, per add (what an
+  add costs where the dispatch is paid once per loop, as in a user's jitted exploration loop),
+  against the SciPy floor called back to back (both find their factor in cache).
 
 The compiled HLO of the donated add, remove and step is searched for a copy or transpose of the
 (cap, cap) factor. Targets (the issue's): add <= 2x the SciPy floor, float32 add no slower than
@@ -53,6 +58,7 @@ from jaxgpis.gpis import triangular
 SIZES = (512, 2048, 5000)
 BIG_CAP = 8192
 TARGETS = {"add_vs_scipy": 2.0, "step_hz": 100.0, "remove_vs_add": 3.0}
+SCAN_K = 16  # adds per jitted lax.scan call in the in-loop measurement
 
 
 def uptime() -> str:
@@ -79,6 +85,22 @@ def _touch(state, x, y):
     return state._replace(n_rejected=state.n_rejected + bump)
 
 
+def _scan_adds(state, X, Y):
+    # SCAN_K adds in one jitted loop: the dispatch is paid once per call, not per add
+    def body(s, xy):
+        return gp.add(s, xy[0], xy[1]), None
+
+    return jax.lax.scan(body, state, (X, Y))[0]
+
+
+def _scan_remove_newest(state, k):
+    # undo k adds (newest first), to run the next timed loop from the same n
+    def body(s, _):
+        return gp.remove(s, s.n - 1), None
+
+    return jax.lax.scan(body, state, None, length=k)[0]
+
+
 def _generic_greedy(state, x):
     # the autodiff path: jax.grad of the variance and gpis.normal (three solves)
     return strategies.greedy_direction(state, x, lambda s, x: variance_acquisition(s, x))
@@ -94,6 +116,8 @@ class Scale:
         self.step = jax.jit(_step, donate_argnums=0)
         self.fused = jax.jit(strategies.add_and_greedy, donate_argnums=0)
         self.touch = jax.jit(_touch, donate_argnums=0)
+        self.scan_adds = jax.jit(_scan_adds, donate_argnums=0)
+        self.scan_undo = jax.jit(_scan_remove_newest, donate_argnums=0, static_argnums=1)
         self.greedy = jax.jit(strategies.greedy_direction)
         self.generic = jax.jit(_generic_greedy)
 
@@ -109,57 +133,122 @@ class Scale:
         cap = 2 * n if cap is None else cap
         name = np.dtype(dtype).name
         tag = f"n={n} cap={cap} {name}"
-        P = _sphere(n + 3 * R + 8, seed=n).astype(dtype)
+        P = _sphere(n + 5 * R + 12, seed=n).astype(dtype)
         out: dict = {"n": n, "capacity": cap, "dtype": name, "repeats": R}
         y0 = jnp.asarray(0.0, dtype)
-        xs = [(jnp.asarray(P[n + k]), y0) for k in range(3 * R + 8)]
-
-        b.progress(f"{tag}: add x{R} chained (donated)")
+        xs = [(jnp.asarray(P[n + k]), y0) for k in range(5 * R + 12)]
+        # xs[0 : R + 2]: the interleaved adds; [R + 2 : 2 R + 4] the step chains; [2 R + 4 : ..
+        # + SCAN_K] the scan; [3 R + 8 : 4 R + 10] the refill before the remove chain
         state = self.state(P, n, cap, dtype)
         lo, co, compiled = compile_seconds(self.add, state, *xs[0])
         hlo = compiled.as_text()
         del compiled
-        # warm-up adds go to n + 2; then the timed chain from n + 2 (n + 2 ... n + R + 1)
-        state = block(self.add(state, *xs[0]))
-        state = block(self.add(state, *xs[1]))
-        timing, state = time_chain(self.add, state, xs[2 : R + 2])
-        if int(state.n) != n + R + 2 or int(state.n_rejected) != 0:
-            raise RuntimeError(f"{tag}: add chain ended at n={int(state.n)}")
         out["add"] = {
-            "timing": timing,
             "compile_s": lo + co,
             "hlo_factor_copies": hlo_big_copies(hlo, (cap, cap)),
             "hlo_alias": hlo_aliased_params(hlo),
         }
+        if cap != 2 * n:  # the oversized buffer: the add chain alone
+            b.progress(f"{tag}: add x{R} chained (donated)")
+            state = block(self.add(state, *xs[0]))
+            state = block(self.add(state, *xs[1]))
+            timing, state = time_chain(self.add, state, xs[2 : R + 2])
+            if int(state.n) != n + R + 2 or int(state.n_rejected) != 0:
+                raise RuntimeError(f"{tag}: add chain ended at n={int(state.n)}")
+            out["add"]["timing"] = timing
+            return out
+
+        # add, the SciPy floor, BLAS trsv and remove(0) interleaved, one of each per round, so
+        # that the ratios compare calls made within milliseconds of each other (on a shared
+        # machine the speed drifts between sections by up to 2x). The floor solves the factor of
+        # the same n (copied to a Fortran array first); add goes n -> n + 1, remove(0) back.
+        b.progress(f"{tag}: add, SciPy floor, trsv, remove(0) interleaved x{R} (donated)")
+        Lf = np.asfortranarray(np.asarray(state.Lt)[:n, :n].T)
+        v = np.random.default_rng(1).normal(size=n).astype(dtype)
+        trsv = blas.dtrsv if dtype == np.float64 else blas.strsv
+        floor = lambda: scipy.linalg.solve_triangular(Lf, v, lower=True, check_finite=False)  # noqa: E731
+        lo_r, co_r, compiled = compile_seconds(self.remove, state, jnp.int32(0))
+        hlo_r = compiled.as_text()
+        del compiled
+        i0 = jnp.int32(0)
+        times: dict = {"add": [], "scipy_solve": [], "blas_trsv": [], "remove_oldest": []}
+        for k in range(R + 2):
+            t0 = time.perf_counter()
+            state = block(self.add(state, *xs[k]))
+            t1 = time.perf_counter()
+            floor()
+            t2 = time.perf_counter()
+            trsv(Lf, v, lower=1)
+            t3 = time.perf_counter()
+            state = block(self.remove(state, i0))
+            t4 = time.perf_counter()
+            if k >= 2:  # two warm-up rounds
+                for key, t in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                    times[key].append(t)
+        if int(state.n) != n or int(state.n_rejected) != 0:
+            raise RuntimeError(f"{tag}: the interleaved rounds ended at n={int(state.n)}")
+        out["add"]["timing"] = Timing.of(times["add"])
+        out["scipy_solve"] = {"timing": Timing.of(times["scipy_solve"])}
+        out["blas_trsv"] = {"timing": Timing.of(times["blas_trsv"])}
+        out["remove_oldest"] = {
+            "timing": Timing.of(times["remove_oldest"]),
+            "n_range": [n + 1, n],
+            "compile_s": lo_r + co_r,
+            "hlo_factor_copies": hlo_big_copies(hlo_r, (cap, cap)),
+            "hlo_alias": hlo_aliased_params(hlo_r),
+        }
+        out["interleaved"] = "add, SciPy solve, trsv, remove(0) alternated, one each per round"
+        # the floor back to back (its factor stays in cache from one call to the next): the
+        # reference of the adds back to back inside one lax.scan below
+        out["scipy_solve_hot"] = {"timing": time_calls(floor, repeats=max(R, 50), warmup=3)}
         # the dispatch floor: the same donated call pattern without any work
         state = block(self.touch(state, *xs[0]))
         timing, state = time_chain(self.touch, state, xs[2 : R + 2])
         out["dispatch"] = {"timing": timing}
-        if cap != 2 * n:
-            return out
 
-        for label, newest in (("remove_oldest", False), ("remove_newest", True)):
-            b.progress(f"{tag}: {label} x{R} chained (donated)")
-            lo, co, compiled = compile_seconds(self.remove, state, jnp.int32(0))
-            hlo = compiled.as_text()
-            del compiled
-            times = []
-            for k in range(R + 2):
-                i = jnp.int32(int(state.n) - 1 if newest else 0)
-                t0 = time.perf_counter()
-                state = block(self.remove(state, i))
-                if k >= 2:
-                    times.append(time.perf_counter() - t0)
-            out[label] = {
-                "timing": Timing.of(times),
-                "n_range": [int(state.n) + R, int(state.n) + 1],
-                "compile_s": lo + co,
-                "hlo_factor_copies": hlo_big_copies(hlo, (cap, cap)),
-                "hlo_alias": hlo_aliased_params(hlo),
-            }
-        # back to about n: the remove chains took 2 (R + 2) observations, add R + 2 back
-        # apart, then fused, on the same points: each chain adds R + 2 observations and the
-        # fused one removes them again first, so both run at the same n
+        # add inside a jitted loop: SCAN_K adds per donated lax.scan call, per add; each timed
+        # loop starts at the same n (the previous loop's adds removed again, untimed)
+        b.progress(f"{tag}: add in lax.scan, {SCAN_K} per call, x{max(R // 4, 8)}")
+        K = SCAN_K
+        X = jnp.stack([x for x, _ in xs[2 * R + 4 : 2 * R + 4 + K]])  # points no chain uses
+        Y = jnp.zeros(K, dtype)
+        n0 = int(state.n)
+        lo, co, _ = compile_seconds(self.scan_adds, state, X, Y)
+        state = block(self.scan_undo(block(self.scan_adds(state, X, Y)), K))
+        times = []
+        for _ in range(max(R // 4, 8)):
+            t0 = time.perf_counter()
+            state = block(self.scan_adds(state, X, Y))
+            times.append((time.perf_counter() - t0) / K)
+            if int(state.n) != n0 + K or int(state.n_rejected) != 0:
+                raise RuntimeError(f"{tag}: a scan of {K} adds ended at n={int(state.n)}")
+            state = block(self.scan_undo(state, K))
+        out["add_scan"] = {
+            "timing": Timing.of(times),
+            "adds_per_call": K,
+            "n_range": [n0, n0 + K - 1],
+            "compile_s": lo + co,
+        }
+
+        # the newest removed, from n + R + 2 back to n (refilled first, untimed)
+        for x, y in xs[3 * R + 8 : 4 * R + 10]:
+            state = self.add(state, x, y)
+        state = block(state)
+        b.progress(f"{tag}: remove_newest x{R} chained (donated)")
+        times = []
+        for k in range(R + 2):
+            i = jnp.int32(int(state.n) - 1)
+            t0 = time.perf_counter()
+            state = block(self.remove(state, i))
+            if k >= 2:
+                times.append(time.perf_counter() - t0)
+        out["remove_newest"] = {
+            "timing": Timing.of(times),
+            "n_range": [int(state.n) + R, int(state.n) + 1],
+            "compile_s": lo_r + co_r,
+        }
+        # apart, then fused, on the same points: each chain adds R + 2 observations and
+        # removes them again after, so both run at the same n
         for label, fn in (("add_greedy", self.step), ("add_greedy_fused", self.fused)):
             b.progress(f"{tag}: {label.replace('_', ' ')} x{R} chained (donated)")
             n0 = int(state.n)
@@ -197,22 +286,7 @@ class Scale:
                 "timing": time_calls(fn, (state, x), repeats=R, warmup=2),
                 "compile_s": lo + co,
             }
-
-        b.progress(f"{tag}: SciPy floor")
-        Lf = np.asfortranarray(np.asarray(state.Lt)[:n, :n].T)
         del state
-        v = np.random.default_rng(1).normal(size=n).astype(dtype)
-        trsv = blas.dtrsv if dtype == np.float64 else blas.strsv
-        out["scipy_solve"] = {
-            "timing": time_calls(
-                lambda: scipy.linalg.solve_triangular(Lf, v, lower=True, check_finite=False),
-                repeats=max(R, 50),
-                warmup=3,
-            )
-        }
-        out["blas_trsv"] = {
-            "timing": time_calls(lambda: trsv(Lf, v, lower=1), repeats=max(R, 50), warmup=3)
-        }
         b.check_load(tag)
         return out
 
@@ -252,6 +326,8 @@ def report(res: dict) -> dict:
                 "trsv": fmt_seconds(_t(e["blas_trsv"])),
                 "add/scipy": f"{add / sp:.2f}x",
                 "add/trsv": f"{add / _t(e['blas_trsv']):.2f}x",
+                "add in scan": fmt_seconds(_t(e.get("add_scan"))),
+                "scipy b2b": fmt_seconds(_t(e.get("scipy_solve_hot"))),
                 "rm[0]": fmt_seconds(_t(e["remove_oldest"])),
                 "rm[n-1]": fmt_seconds(_t(e["remove_newest"])),
                 "rm[0]/add": f"{_t(e['remove_oldest']) / add:.2f}x",
@@ -305,6 +381,12 @@ def report(res: dict) -> dict:
             r = _t(e["add"]) / _t(e["scipy_solve"])
             ok = "PASS" if r <= TARGETS["add_vs_scipy"] else "MISS"
             target(f"add / SciPy floor, n={n}", dtype, r, f"{r:.2f}x", "<= 2x", ok)
+            if "add_scan" in e:  # the same add inside a jitted loop (dispatch paid per loop),
+                # against the floor called back to back as well
+                r = _t(e["add_scan"]) / _t(e.get("scipy_solve_hot", e["scipy_solve"]))
+                ok = "PASS" if r <= TARGETS["add_vs_scipy"] else "MISS"
+                label = f"(add in a jitted lax.scan / SciPy floor back to back), n={n}"
+                target(label, dtype, r, f"{r:.2f}x", "<= 2x", ok)
             if "dispatch" in e:  # a jitted call that does nothing, against the same floor
                 r = _t(e["dispatch"]) / _t(e["scipy_solve"])
                 label = f"(empty donated jitted call / SciPy floor), n={n}"

@@ -662,6 +662,7 @@ def update_scale(res: dict) -> str:
     sc = data["results"]["scale"]
     med = lambda e, k: e[k]["timing"]["median"]  # noqa: E731
     head = ["dtype", "n", "capacity", "add", "SciPy solve (floor)", "add / floor"]
+    head += ["add in lax.scan", "SciPy solve back to back", "scan / back to back"]
     head += ["remove(0)", "remove(0) / add", "add, then greedy step", "fused", "Hz (fused)"]
     head += ["factor copies"]
     rows = []
@@ -670,10 +671,15 @@ def update_scale(res: dict) -> str:
         step = med(e, "add_greedy")
         # results from before the fused step (strategies.add_and_greedy) have none
         fused = med(e, "add_greedy_fused") if "add_greedy_fused" in e else None
+        # nor the in-loop add from before the lax.scan measurement
+        scan = med(e, "add_scan") if "add_scan" in e else None
+        hot = med(e, "scipy_solve_hot") if "scipy_solve_hot" in e else floor
         copies = sum(len(e[k].get("hlo_factor_copies", [])) for k in ("add", "remove_oldest"))
         rows.append(
             [e["dtype"], str(e["n"]), str(e["capacity"]), seconds(add), seconds(floor)]
-            + [f"{add / floor:.2f}x", seconds(rm), f"{rm / add:.2f}x", seconds(step)]
+            + [f"{add / floor:.2f}x"]
+            + ([seconds(scan), seconds(hot), f"{scan / hot:.2f}x"] if scan else ["-"] * 3)
+            + [seconds(rm), f"{rm / add:.2f}x", seconds(step)]
             + ([seconds(fused), f"{1 / fused:.0f}"] if fused else ["-", f"{1 / step:.0f}"])
             + [str(copies)]
         )
@@ -685,10 +691,20 @@ def update_scale(res: dict) -> str:
         f"{k}: {v['value']:.3g} (target {v['target']}, {v['result']})"
         for k, v in sc["targets"].items()
     )
+    e0 = sc["entries"][0]
+    order = (
+        "add, SciPy solve and remove(0) interleaved (one of each per round, the add n -> n + 1, "
+        "the remove back), "
+        if "interleaved" in e0
+        else ""
+    )
     what = (
-        f"median of {sc['entries'][0]['repeats']} chained donated calls per cell, compile apart, "
+        f"{order}median of {e0['repeats']} donated calls per cell, compile apart, "
         f"solves backend `{sc['backend']}`; fused: `strategies.add_and_greedy` (the add and the "
-        "jets at the new contact from one solve); factor copies: (cap, cap) copies in the "
+        "jets at the new contact from one solve); add in lax.scan: per add, "
+        f"{e0.get('add_scan', {}).get('adds_per_call', '-')} adds in one donated jitted "
+        "`lax.scan` (median over the calls), against the SciPy solve called back to back; "
+        "factor copies: (cap, cap) copies in the "
         "compiled HLO of add and remove"
     )
     out = table(head, rows) + f"\n\n`add` in an oversized buffer: {big}.\n"
