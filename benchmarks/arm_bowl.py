@@ -25,7 +25,7 @@ normal is far off and greedy normal finding oscillated over the lip (measured: n
 
 Writes ``benchmarks/results/arm_bowl.json``.
 
-    python benchmarks/arm_bowl.py [--explore 20] [--budget 60]
+    python benchmarks/arm_bowl.py [--explore 20] [--budget 60] [--length-scale L --out FILE]
 """
 
 from __future__ import annotations
@@ -51,7 +51,15 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--explore", type=float, default=20.0)
     ap.add_argument("--budget", type=float, default=60.0)
+    ap.add_argument(
+        "--length-scale",
+        type=float,
+        default=None,
+        help="GPIS length scale (m) of every phase (default: the config's, the paper's 0.2)",
+    )
+    ap.add_argument("--out", default=None, help="output JSON (default results/arm_bowl.json)")
     args = ap.parse_args()
+    ls = {} if args.length_scale is None else {"length_scale": args.length_scale}
     import jax.numpy as jnp
 
     from jaxgpis import gpis
@@ -74,10 +82,11 @@ def main() -> None:
         explore_s=args.explore,
         normal_budget_s=args.budget,
         loop="C MuJoCo (host PD)",
+        **({"length_scale": args.length_scale} if ls else {}),
     )
     out = {}
     cfg = arm_config(
-        scene, z_limit=z_limit, explore_time=args.explore, start_direction=START_DIRECTION
+        scene, z_limit=z_limit, explore_time=args.explore, start_direction=START_DIRECTION, **ls
     )
     t0 = time.perf_counter()
     r = rollout_c(scene, cfg, jax.random.key(0))
@@ -108,6 +117,7 @@ def main() -> None:
             explore_time=explore + args.budget,
             start_direction=START_DIRECTION,
             acquisition="normal",
+            **ls,
         )
         t0 = time.perf_counter()
         res = find_normals(scene, ncfg, jax.random.key(0), loop="c", explore=explore)
@@ -168,7 +178,8 @@ def main() -> None:
     # the same exploration first, then the steps on the GPIS it learned (one run)
     out["normal_finding"] = normal_finding(0.0)
     out["normal_finding_after_exploration"] = normal_finding(args.explore)
-    bench.finish(out, Path(__file__).parent / "results" / "arm_bowl.json")
+    default = Path(__file__).parent / "results" / "arm_bowl.json"
+    bench.finish(out, Path(args.out) if args.out else default)
 
 
 if __name__ == "__main__":
