@@ -393,3 +393,31 @@ def test_caches_off_does_not_build_into_the_working_directory(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout.split() == ["native", "1.0"]
     assert not (tmp_path / "off").exists()
+
+
+@pytest.mark.skipif(not NATIVE, reason="the XLA fallback solves the whole buffer")
+def test_vmapped_donated_add_updates_each_factor_in_place():
+    """A batch of states (the explorers' vmap): the add's solve and column write run on the
+    (B, cap, cap) factors in place, and each member equals its own unbatched add."""
+    cap, B = 40, 3
+    P = np.random.default_rng(9).normal(size=(20, 3)) * 0.2
+    states = [
+        gp.fit(gp.GPISParams(), jnp.asarray(P[:k]), jnp.zeros(k), capacity=cap) for k in (6, 8, 10)
+    ]
+    S = jax.tree.map(lambda *a: jnp.stack(a), *states)
+    X = jnp.asarray(P[12 : 12 + B])
+    f = jax.jit(jax.vmap(gp.add), donate_argnums=0)
+    hlo = f.lower(S, X, jnp.zeros(B)).compile().as_text()
+    copies = [
+        line
+        for line in hlo.splitlines()
+        if (m := _INSTR.search(line))
+        and m.group("dims") == f"{B},{cap},{cap}"
+        and m.group("op") in ("copy", "transpose")
+    ]
+    assert copies == []
+    out = f(S, X, jnp.zeros(B))
+    for b, s in enumerate(states):
+        ref = gp.add(s, X[b], 0.0)
+        np.testing.assert_allclose(np.asarray(out.Lt[b]), np.asarray(ref.Lt), rtol=0, atol=1e-12)
+        assert int(out.n[b]) == int(ref.n)
