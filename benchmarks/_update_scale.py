@@ -20,7 +20,9 @@ sphere, it times (each a median over ``repeats`` >= 20 calls, compile time apart
   jitted update called from Python costs at least);
 * ``add`` inside a jitted loop: ``SCAN_K`` adds in one donated ``lax.scan``, per add (what an
   add costs where the dispatch is paid once per loop, as in a user's jitted exploration loop),
-  against the SciPy floor called back to back (both find their factor in cache).
+  against the SciPy floor called back to back (both find their factor in cache);
+* float32 against float64 at each n, interleaved: one add of each dtype per round, on two
+  states of the same points (the target's ratio).
 
 The compiled HLO of the donated add, remove and step is searched for a copy or transpose of the
 (cap, cap) factor. Targets (the issue's): add <= 2x the SciPy floor, float32 add no slower than
@@ -290,6 +292,37 @@ class Scale:
         b.check_load(tag)
         return out
 
+    def dtypes(self, n: int) -> dict:
+        """float32 against float64 at the same n, interleaved: one donated add (then an untimed
+        remove(0) back to n) of each dtype per round, on two states of the same points, so the
+        ratio compares calls made within a millisecond of each other."""
+        b, R = self.bench, self.R
+        b.progress(f"n={n}: float32 and float64 adds interleaved x{R}")
+        P = _sphere(n + R + 2, seed=n)
+        states, xs = {}, {}
+        for dtype in (np.float64, np.float32):
+            states[dtype] = self.state(P.astype(dtype), n, 2 * n, dtype)
+            xs[dtype] = [jnp.asarray(P[n + k].astype(dtype)) for k in range(R + 2)]
+        times: dict = {np.float64: [], np.float32: []}
+        i0 = jnp.int32(0)
+        for k in range(R + 2):
+            for dtype in (np.float64, np.float32):
+                y = jnp.asarray(0.0, dtype)
+                t0 = time.perf_counter()
+                states[dtype] = block(self.add(states[dtype], xs[dtype][k], y))
+                t = time.perf_counter() - t0
+                states[dtype] = block(self.remove(states[dtype], i0))
+                if k >= 2:
+                    times[dtype].append(t)
+        for dtype, s in states.items():
+            if int(s.n) != n or int(s.n_rejected) != 0:
+                raise RuntimeError(f"n={n} {np.dtype(dtype).name}: interleaved adds ended badly")
+        return {
+            "n": n,
+            "float64": {"timing": Timing.of(times[np.float64])},
+            "float32": {"timing": Timing.of(times[np.float32])},
+        }
+
 
 def run(bench: Bench, sizes=SIZES, repeats: int = 32) -> dict:
     scale = Scale(bench, repeats)
@@ -303,6 +336,7 @@ def run(bench: Bench, sizes=SIZES, repeats: int = 32) -> dict:
         for n in sizes:
             res["entries"].append(scale.one(n, dtype))
         res["big_capacity"].append(scale.one(min(sizes), dtype, cap=BIG_CAP))
+    res["dtypes"] = [scale.dtypes(n) for n in sizes]
     res["uptime_end"] = uptime()
     res["targets"] = report(res)
     return res
@@ -404,8 +438,12 @@ def report(res: dict) -> dict:
         hz = 1 / _t(by[(n, dtype)]["blas_trsv"])
         label = f"(one trsv: the floor of any update), n={n}"
         target(label, dtype, hz, f"{hz:.0f} Hz", "-", "info")
+    duel = {d["n"]: d for d in res.get("dtypes", [])}
     for n in sorted({e["n"] for e in res["entries"]}):
-        r = _t(by[(n, "float32")]["add"]) / _t(by[(n, "float64")]["add"])
+        if n in duel:  # the two dtypes interleaved (older results: from their own sections)
+            r = _t(duel[n]["float32"]) / _t(duel[n]["float64"])
+        else:
+            r = _t(by[(n, "float32")]["add"]) / _t(by[(n, "float64")]["add"])
         ok = "PASS" if r <= 1.0 else "MISS"
         target(f"float32 add / float64 add, n={n}", "both", r, f"{r:.2f}x", "<= 1x", ok)
     print()
