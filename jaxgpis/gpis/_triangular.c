@@ -425,15 +425,11 @@ XLA_FFI_Error* jaxgpis_set_columns(XLA_FFI_CallFrame* f) {
   for (int64_t t = 0; t < B; t++) {
     const int64_t s = ss[t];
     if (!oks[t] || s < 0 || k == 0 || s + k > cap) continue;
-    for (int64_t i = 0; i < s + k; i++) {
-      if (f64) {
-        const double* src = (const double*)bl->data + (t * cap + i) * k;
-        memcpy((double*)Lo->data + (t * cap + i) * cap + s, src, (size_t)k * es);
-      } else {
-        const float* src = (const float*)bl->data + (t * cap + i) * k;
-        memcpy((float*)Lo->data + (t * cap + i) * cap + s, src, (size_t)k * es);
-      }
-    }
+    /* a copy: the same bytes whatever the float type */
+    const char* src = (const char*)bl->data + (size_t)(t * cap * k) * es;
+    char* dst = (char*)Lo->data + (size_t)(t * cap * cap + s) * es;
+    for (int64_t i = 0; i < s + k; i++)
+      memcpy(dst + (size_t)(i * cap) * es, src + (size_t)(i * k) * es, (size_t)k * es);
   }
   return NULL;
 }
