@@ -82,7 +82,7 @@ def main() -> None:
         explore_s=args.explore,
         normal_budget_s=args.budget,
         loop="C MuJoCo (host PD)",
-        **({"length_scale": args.length_scale} if ls else {}),
+        **ls,
     )
     out = {}
     cfg = arm_config(
