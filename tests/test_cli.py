@@ -346,7 +346,10 @@ def render(html_file: Path, png: Path, timeout: float = 60.0) -> dict:
     """
     from websockets.sync.client import connect
 
-    with tempfile.TemporaryDirectory() as profile:
+    # chromium's helper processes can still write to the profile after the browser is gone (a
+    # CI run failed in the cleanup: "Directory not empty: 'Default'"): the browser starts in its
+    # own process group, the whole group is killed, and a leftover file cannot fail the test
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
         proc = subprocess.Popen(
             [
                 _browser(), "--headless", "--no-sandbox", "--disable-gpu",
@@ -356,6 +359,7 @@ def render(html_file: Path, png: Path, timeout: float = 60.0) -> dict:
             ],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,
         )  # fmt: skip
         try:
             port_file, t0 = Path(profile) / "DevToolsActivePort", time.time()
@@ -367,7 +371,10 @@ def render(html_file: Path, png: Path, timeout: float = 60.0) -> dict:
             with connect(page["webSocketDebuggerUrl"], max_size=None) as ws:
                 return _drive(ws, html_file, png, timeout)
         finally:
-            proc.kill()
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:  # the group is gone already
+                pass
             proc.wait(timeout=30)
 
 
