@@ -135,10 +135,10 @@ class Scale:
         cap = 2 * n if cap is None else cap
         name = np.dtype(dtype).name
         tag = f"n={n} cap={cap} {name}"
-        P = _sphere(n + 5 * R + 12, seed=n).astype(dtype)
+        P = _sphere(n + 4 * R + 10, seed=n).astype(dtype)
         out: dict = {"n": n, "capacity": cap, "dtype": name, "repeats": R}
         y0 = jnp.asarray(0.0, dtype)
-        xs = [(jnp.asarray(P[n + k]), y0) for k in range(5 * R + 12)]
+        xs = [(jnp.asarray(P[n + k]), y0) for k in range(4 * R + 10)]
         # xs[0 : R + 2]: the interleaved adds; [R + 2 : 2 R + 4] the step chains; [2 R + 4 : ..
         # + SCAN_K] the scan; [3 R + 8 : 4 R + 10] the refill before the remove chain
         state = self.state(P, n, cap, dtype)
